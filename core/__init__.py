@@ -1,0 +1,1 @@
+"""DynamicHOI itself: hand model, rotations, dynamics, contact, prior, diffusion model, losses, metrics, data."""

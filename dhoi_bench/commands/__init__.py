@@ -1,0 +1,1 @@
+"""Implementations of the `dhoi-bench` subcommands (one module per command)."""

@@ -1,0 +1,1 @@
+"""Gymnasium ViViDex-style DexYCB relocate tasks on MuJoCo."""

@@ -1,0 +1,1 @@
+"""Retargeting of MANO hand-object trajectories onto the Adroit hand with mink IK."""
