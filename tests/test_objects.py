@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 from dhoi_bench.core import objects as O
 from dhoi_bench.core.errors import DhoiError, FormatError, MissingFileError
 
-# Grams from /work/shared/reference/diffusion_and_dynamics.md, typed in again here (independent of the module).
+# Grams from shared/reference/diffusion_and_dynamics.md, typed in again here (independent of the module).
 REFERENCE_MASS_G = {
     "002_master_chef_can": 414, "003_cracker_box": 411, "004_sugar_box": 514, "005_tomato_soup_can": 349,
     "006_mustard_bottle": 603, "007_tuna_fish_can": 171, "008_pudding_box": 187, "009_gelatin_box": 97,
