@@ -1,0 +1,206 @@
+"""The Adroit hand (DAPG/ViViDex, 30 actuated DoF) as MuJoCo models for IK and contact checks.
+
+The MJCF comes from the PyPI package `gymnasium-robotics` (`gymnasium_robotics/envs/assets/adroit_hand/`);
+`adroit_relocate.xml` includes `adroit_model.xml` and `adroit_assets.xml`. We load it with `mujoco.MjSpec`,
+which resolves the includes, strip what is not the hand (ball, target site, table, mocap tracker, ground), make
+the mesh and texture directories absolute (so the flattened XML string compiles from anywhere, also with
+dm_control's `mjcf.from_xml_string`), and add one site per MANO keypoint analogue (`KP_00` ... `KP_20`).
+
+Glossary: T frames, J = 30 joints (`constants.ADROIT_JOINTS`), S sites, V vertices, F faces.
+"""
+from __future__ import annotations
+
+import functools
+import importlib.resources
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import mujoco
+import numpy as np
+
+from dhoi_bench.core.errors import MissingFileError, ShapeError, ValidationError
+from dhoi_bench.retarget import constants as C
+
+RELOCATE_XML = "adroit_relocate.xml"
+
+
+def adroit_asset_dir() -> Path:
+    """Directory of the Adroit MJCF inside the installed `gymnasium_robotics` package."""
+    path = Path(str(importlib.resources.files("gymnasium_robotics"))) / "envs" / "assets" / "adroit_hand"
+    if not (path / RELOCATE_XML).is_file():
+        raise MissingFileError(
+            f"Adroit assets not found at {path}: install gymnasium-robotics>=1.2 (`pip install gymnasium-robotics`)"
+        )
+    return path
+
+
+def keypoint_site_name(k: int) -> str:
+    """Name of the site added at the Adroit analogue of MANO keypoint k (common order)."""
+    return f"{C.KEYPOINT_SITE_PREFIX}{k:02d}"
+
+
+def _strip_to_hand(spec: mujoco.MjSpec) -> None:
+    for name in C.NON_HAND_BODIES:
+        body = spec.body(name)
+        if body is not None:
+            spec.delete(body)
+    for name in C.NON_HAND_GEOMS:
+        geom = spec.geom(name)
+        if geom is not None:
+            spec.delete(geom)
+    for name in C.NON_HAND_SITES:
+        site = spec.site(name)
+        if site is not None:
+            spec.delete(site)
+
+
+def _add_keypoint_sites(spec: mujoco.MjSpec) -> None:
+    """Add the palm-fixed little-MCP rest site and the 21 `KP_kk` sites (invisible, group 5)."""
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)  # qpos0: LFJ4 = 0
+    palm = model.body(C.PALM_BODY)
+    lfk = model.body("lfknuckle")
+    R_world_palm = data.xmat[palm.id].reshape(3, 3)
+    p_palm_lfk = R_world_palm.T @ (data.xpos[lfk.id] - data.xpos[palm.id])
+    spec.body(C.PALM_BODY).add_site(name=C.LITTLE_MCP_REST_SITE, pos=p_palm_lfk, size=[0.004, 0, 0], group=5)
+    model = spec.compile()
+    for k, (kind, name) in enumerate(C.KEYPOINT_ANALOGUES):
+        if kind == "body":
+            body, pos = name, np.zeros(3)
+        else:
+            site = model.site(name)
+            body, pos = model.body(int(site.bodyid[0])).name, np.array(model.site_pos[site.id])
+        spec.body(body).add_site(name=keypoint_site_name(k), pos=pos, size=[0.004, 0, 0], group=5)
+
+
+@functools.lru_cache(maxsize=1)
+def hand_mjcf() -> str:
+    """Flattened MJCF (absolute mesh paths) of the Adroit hand alone, with the KP_kk keypoint sites."""
+    asset_dir = adroit_asset_dir()
+    spec = mujoco.MjSpec.from_file(str(asset_dir / RELOCATE_XML))
+    _strip_to_hand(spec)
+    spec.meshdir = str(asset_dir / spec.meshdir)
+    spec.texturedir = str(asset_dir / spec.texturedir)
+    spec.modelname = "adroit_hand"
+    _add_keypoint_sites(spec)
+    return spec.to_xml()
+
+
+def hand_model() -> tuple[mujoco.MjModel, str]:
+    """Compile the hand-only Adroit model for IK. Returns (model, MJCF string); model.nq == 30."""
+    xml = hand_mjcf()
+    model = mujoco.MjModel.from_xml_string(xml)
+    check_joint_order(model)
+    return model, xml
+
+
+def check_joint_order(model: mujoco.MjModel) -> None:
+    """Raise `ValidationError` unless the model's first 30 qpos entries are `constants.ADROIT_JOINTS` in order."""
+    for i, name in enumerate(C.ADROIT_JOINTS):
+        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        if jid < 0:
+            raise ValidationError(f"Adroit model has no joint {name!r}; the gymnasium-robotics assets changed")
+        if model.jnt_qposadr[jid] != i:
+            raise ValidationError(f"joint {name!r} at qpos {model.jnt_qposadr[jid]}, expected {i}")
+
+
+def joint_ranges(model: mujoco.MjModel) -> np.ndarray:
+    """(J, 2) lower/upper limits of the 30 joints [m or rad], in `ADROIT_JOINTS` order."""
+    return np.stack([model.joint(n).range for n in C.ADROIT_JOINTS])
+
+
+def mid_range_qpos(model: mujoco.MjModel) -> np.ndarray:
+    """(J,) the middle of every joint range (the IK start for the first frame; q = 0 sits on finger limits)."""
+    return joint_ranges(model).mean(axis=1)
+
+
+def site_ids(model: mujoco.MjModel, names: Sequence[str]) -> np.ndarray:
+    """(S,) site ids of `names`; raises `ValidationError` naming a missing site."""
+    ids = []
+    for n in names:
+        sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, n)
+        if sid < 0:
+            raise ValidationError(f"model has no site {n!r}")
+        ids.append(sid)
+    return np.asarray(ids, dtype=np.int64)
+
+
+def forward_sites(model: mujoco.MjModel, qpos: np.ndarray, sids: np.ndarray, data: mujoco.MjData | None = None) -> np.ndarray:
+    """Forward kinematics of sites over a trajectory.
+
+    Args:
+        qpos: (T, J) joint positions in `ADROIT_JOINTS` order (the model's first J qpos entries).
+        sids: (S,) site ids.
+    Returns:
+        (T, S, 3) world positions [m].
+    """
+    qpos = np.asarray(qpos, dtype=np.float64)
+    if qpos.ndim != 2 or qpos.shape[1] != C.N_JOINTS:
+        raise ShapeError(f"qpos: got shape {qpos.shape}, expected (T, {C.N_JOINTS})")
+    data = mujoco.MjData(model) if data is None else data
+    out = np.empty((qpos.shape[0], len(sids), 3))
+    for t in range(qpos.shape[0]):
+        data.qpos[: C.N_JOINTS] = qpos[t]
+        mujoco.mj_kinematics(model, data)
+        out[t] = data.site_xpos[sids]
+    return out
+
+
+def robot_keypoints21(model: mujoco.MjModel, qpos: np.ndarray) -> np.ndarray:
+    """(T, 21, 3) MANO-like keypoints of the robot itself: the positions of its keypoint analogues.
+
+    Used to build exactly reachable targets (round-trip tests, the synthetic benchmark clips).
+    """
+    return forward_sites(model, qpos, site_ids(model, [keypoint_site_name(k) for k in range(C.N_KEYPOINTS)]))
+
+
+@dataclass(frozen=True)
+class HandObjectModel:
+    """The hand plus a mocap-driven object for kinematic contact checks.
+
+    Attributes:
+        model: compiled model; qpos[:30] is the hand, the object pose is `mocap_pos/quat[mocap_id]`.
+        xml: the MJCF string.
+        object_geom_ids: (G,) geoms of the object.
+        mocap_id: mocap index of the object body.
+    """
+
+    model: mujoco.MjModel
+    xml: str
+    object_geom_ids: np.ndarray
+    mocap_id: int
+
+
+def hand_object_model(parts: Sequence[tuple[np.ndarray, np.ndarray]]) -> HandObjectModel:
+    """Hand model plus a mocap object made of mesh parts (each collides through its convex hull).
+
+    Args:
+        parts: sequence of (vertices (V,3) [m] in the object frame, faces (F,3) int) - a whole mesh or the
+            convex parts of a decomposition. Meshes get an explicit scale 1 1 1: Adroit's default mesh class
+            scales by 0.001 (its STLs are in millimetres).
+    """
+    if len(parts) == 0:
+        raise ValidationError("object mesh: no parts given")
+    spec = mujoco.MjSpec.from_string(hand_mjcf())
+    body = spec.worldbody.add_body(name="object", mocap=True)
+    for i, (verts, faces) in enumerate(parts):
+        verts = np.asarray(verts, dtype=np.float64)
+        faces = np.asarray(faces, dtype=np.int64)
+        if verts.ndim != 2 or verts.shape[1] != 3 or len(verts) < 4:
+            raise ShapeError(f"object mesh part {i} vertices: got shape {verts.shape}, expected (V>=4, 3)")
+        if faces.ndim != 2 or faces.shape[1] != 3:
+            raise ShapeError(f"object mesh part {i} faces: got shape {faces.shape}, expected (F, 3)")
+        if not np.isfinite(verts).all():
+            raise ValidationError(f"object mesh part {i}: vertices contain NaN or inf")
+        name = f"object_mesh_{i}"
+        spec.add_mesh(name=name, uservert=verts.ravel().tolist(), userface=faces.ravel().tolist(), scale=[1.0, 1.0, 1.0])
+        body.add_geom(
+            name=f"object_geom_{i}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name,
+            contype=1, conaffinity=1, margin=0.0, group=2,
+        )
+    model = spec.compile()
+    check_joint_order(model)
+    gids = np.array([model.geom(f"object_geom_{i}").id for i in range(len(parts))], dtype=np.int64)
+    return HandObjectModel(model=model, xml=spec.to_xml(), object_geom_ids=gids, mocap_id=int(model.body("object").mocapid[0]))

@@ -1,0 +1,158 @@
+"""Per-frame differential IK with mink: palm pose, fingertip (and distal-joint) positions, posture.
+
+Per frame t: the palm `FrameTask` (position and orientation) takes `IKTargets.palm_pose[t]`, one position-only
+`FrameTask` (orientation cost 0) per correspondence site takes `positions[t]`, a small `PostureTask` pulls
+towards the middle of the joint ranges; `ConfigurationLimit` keeps the joints in range. From the second frame on,
+the solve is warm-started from the previous frame's solution and runs a fixed number of iterations whose
+steps are bounded by a `VelocityLimit`: each iteration integrates over dt_iter = 1 / (fps * iters_per_frame), so
+the change between consecutive frames is at most v_max / fps per joint. The first frame starts at mid-range
+(q = 0 sits on finger limits) and runs `first_frame_iters` unconstrained-in-velocity iterations.
+
+Glossary: T frames, J = 30 joints, P position targets.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import mink
+import mujoco
+import numpy as np
+
+from dhoi_bench.core.errors import NotAvailableError, ShapeError, ValidationError
+from dhoi_bench.retarget import constants as C
+from dhoi_bench.retarget.adroit import check_joint_order, mid_range_qpos
+from dhoi_bench.retarget.mapping import IKTargets
+
+
+@dataclass(frozen=True)
+class IKConfig:
+    """Settings of the per-frame mink IK.
+
+    Attributes:
+        solver: qpsolvers backend name ("daqp", "quadprog", "osqp", ...).
+        iters_per_frame: IK iterations per frame after the first.
+        first_frame_iters: iterations for the first frame (from mid-range).
+        posture_cost: weight of the posture task towards mid-range [1/rad].
+        damping: Levenberg-Marquardt damping of the QP.
+        max_slide_velocity: arm slides [m/s]; max_arm_rot_velocity: arm hinges [rad/s];
+        max_wrist_velocity, max_finger_velocity: [rad/s].
+        use_velocity_limit: bound consecutive-frame changes (False = only joint limits).
+    """
+
+    solver: str = "daqp"
+    iters_per_frame: int = 4
+    first_frame_iters: int = 100
+    posture_cost: float = 1e-3
+    damping: float = 1e-6
+    max_slide_velocity: float = 1.5
+    max_arm_rot_velocity: float = 6.0
+    max_wrist_velocity: float = 10.0
+    max_finger_velocity: float = 15.0
+    use_velocity_limit: bool = True
+
+    def __post_init__(self) -> None:
+        if self.iters_per_frame < 1 or self.first_frame_iters < 1:
+            raise ValidationError(
+                f"IKConfig: iters_per_frame={self.iters_per_frame}, first_frame_iters={self.first_frame_iters}; both must be >= 1"
+            )
+        for name in ("posture_cost", "damping", "max_slide_velocity", "max_arm_rot_velocity",
+                     "max_wrist_velocity", "max_finger_velocity"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValidationError(f"IKConfig.{name}: got {v}, expected a finite value >= 0")
+
+    def velocity_limits(self) -> dict[str, float]:
+        """Max joint speed per joint name [m/s or rad/s]."""
+        v = {n: self.max_slide_velocity for n in C.ARM_JOINTS[:3]}
+        v.update({n: self.max_arm_rot_velocity for n in C.ARM_JOINTS[3:]})
+        v.update({n: self.max_wrist_velocity for n in C.WRIST_JOINTS})
+        v.update({n: self.max_finger_velocity for n in C.FINGER_JOINTS})
+        return v
+
+    def max_step(self, fps: float) -> np.ndarray:
+        """(J,) the largest allowed change between consecutive frames [m or rad]."""
+        lim = self.velocity_limits()
+        return np.array([lim[n] for n in C.ADROIT_JOINTS]) / fps
+
+
+def _check_targets(targets: IKTargets) -> int:
+    T = targets.palm_pose.shape[0]
+    if targets.palm_pose.shape != (T, 4, 4):
+        raise ShapeError(f"palm_pose: got shape {targets.palm_pose.shape}, expected (T, 4, 4)")
+    if targets.positions.shape != (T, len(targets.sites), 3):
+        raise ShapeError(f"positions: got shape {targets.positions.shape}, expected ({T}, {len(targets.sites)}, 3)")
+    if T == 0:
+        raise ShapeError("IK targets: zero frames")
+    if not (np.isfinite(targets.palm_pose).all() and np.isfinite(targets.positions).all()):
+        raise ValidationError("IK targets contain NaN or inf")
+    return T
+
+
+def solve_ik(
+    model: mujoco.MjModel,
+    targets: IKTargets,
+    fps: float,
+    config: IKConfig,
+    palm_position_cost: float = 1.0,
+    palm_orientation_cost: float = 0.2,
+    q_init: np.ndarray | None = None,
+) -> np.ndarray:
+    """Retarget a sequence of targets to joint positions.
+
+    Args:
+        model: the hand-only Adroit model (`adroit.hand_model()`).
+        targets: palm_pose (T,4,4), positions (T,P,3) [m] in the model's world (table) frame.
+        fps: frames per second of the clip (sets the per-frame velocity bound).
+        q_init: (J,) start of the first frame; None = mid-range.
+    Returns:
+        (T, J) qpos in `constants.ADROIT_JOINTS` order.
+    """
+    check_joint_order(model)
+    if model.nq != C.N_JOINTS:
+        raise ShapeError(f"IK model: nq = {model.nq}, expected the hand-only model with {C.N_JOINTS}")
+    if not (np.isfinite(fps) and fps > 0):
+        raise ValidationError(f"fps: got {fps}, expected > 0")
+    import qpsolvers
+
+    if config.solver not in qpsolvers.available_solvers:
+        raise NotAvailableError(
+            f"QP solver {config.solver!r} is not installed (available: {qpsolvers.available_solvers}); "
+            "`pip install daqp` or set IKConfig.solver"
+        )
+    T = _check_targets(targets)
+
+    q0 = mid_range_qpos(model) if q_init is None else np.asarray(q_init, dtype=np.float64)
+    configuration = mink.Configuration(model, q0.copy())
+    palm_task = mink.FrameTask(C.PALM_BODY, "body", position_cost=palm_position_cost, orientation_cost=palm_orientation_cost)
+    pos_tasks = [mink.FrameTask(s, "site", position_cost=c, orientation_cost=0.0) for s, c in zip(targets.sites, targets.costs)]
+    posture = mink.PostureTask(model, cost=config.posture_cost)
+    posture.set_target(mid_range_qpos(model))
+    tasks: list[mink.Task] = [palm_task, *pos_tasks]
+    if config.posture_cost > 0:
+        tasks.append(posture)
+    joint_limit = mink.ConfigurationLimit(model)
+    limits_first = [joint_limit]
+    limits = [joint_limit]
+    if config.use_velocity_limit:
+        limits.append(mink.VelocityLimit(model, config.velocity_limits()))
+    dt_iter = 1.0 / (fps * config.iters_per_frame)
+
+    # mink warns (logging) whenever q touches a limit within its tolerance; that is expected here.
+    mink_logger = logging.getLogger("mink")
+    level = mink_logger.level
+    mink_logger.setLevel(logging.ERROR)
+    out = np.empty((T, C.N_JOINTS))
+    try:
+        for t in range(T):
+            palm_task.set_target(mink.SE3.from_matrix(targets.palm_pose[t]))
+            for task, p in zip(pos_tasks, targets.positions[t]):
+                task.set_target(mink.SE3.from_translation(p))
+            n_iter, lim, dt = (config.first_frame_iters, limits_first, dt_iter) if t == 0 else (config.iters_per_frame, limits, dt_iter)
+            for _ in range(n_iter):
+                v = mink.solve_ik(configuration, tasks, dt, config.solver, damping=config.damping, limits=lim)
+                configuration.integrate_inplace(v, dt)
+            out[t] = configuration.q[: C.N_JOINTS]
+    finally:
+        mink_logger.setLevel(level)
+    return out
