@@ -1,0 +1,523 @@
+"""Physically plausible synthetic grasp-and-relocate sequences (the built-in HOI world).
+
+Glossary: F frames, V hand vertices, J = 16 MANO joints, C cameras. World frame: table top at z = 0, z up,
+gravity (0, 0, -9.81) m/s^2, metres.
+
+One sequence: a subject (betas, side) approaches an object resting on the table, closes the fingers until each
+finger touches the object (or the table), lifts and moves it along a minimum-jerk path with some rotation, then
+either holds it in the air until the end or places it back on the table (yaw-only rotation, so its lowest point
+is at z = 0 again), releases and retreats. While grasped the object moves rigidly with the wrist link (the
+finger pose is frozen during transport, so contact geometry is preserved); otherwise it rests on the table, so
+every object motion is one the hand causes. Finger closing uses an approximate signed distance to the object
+(nearest of dense surface samples, sign from the sample normal) and stops each finger at first contact.
+
+Object assignment: sequences are ranked within their DexYCB s0 split (train: index % 5 != 4; val: subjects 0-1
+with index % 5 == 4; test: subjects >= 2 with index % 5 == 4) and split rank k grasps catalog object k % 20, so
+with at least 20 sequences in a split every object appears in it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterator
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from dhoi_bench.core.anchors import FINGER_JOINTS, anchor_vertex_ids, palm_frame
+from dhoi_bench.core.errors import ValidationError
+
+GRAVITY = np.array([0.0, 0.0, -9.81])
+FINGERS: tuple[str, ...] = ("thumb", "index", "middle", "ring", "little")
+# Flexion [rad] of (proximal, middle, distal) joints at flex = 1.
+_MAX_FLEX = {"thumb": (0.45, 0.7, 1.1), "index": (1.4, 1.65, 1.15), "middle": (1.4, 1.65, 1.15),
+             "ring": (1.4, 1.65, 1.15), "little": (1.4, 1.65, 1.15)}
+OPEN_FLEX = 0.12
+CONTACT_STOP_M = 0.002   # a finger stops closing when any of its vertices is this close to object or table
+CONTACT_GATE_M = 0.005   # an anchor this close to the object surface counts as touching
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """Size and variety of the built-in dataset.
+
+    The default (10 subjects x 15 sequences, 4 cameras at 320x240) has 24 test and 120 train sequences, so every
+    one of the 20 objects is in both the s0 train and test splits.
+    """
+
+    subjects: int = 10
+    sequences: int = 15
+    seed: int = 0
+    min_frames: int = 60
+    max_frames: int = 150
+    fps: float = 30.0
+    num_cameras: int = 4
+    width: int = 320
+    height: int = 240
+    left_fraction: float = 0.3
+
+    def __post_init__(self) -> None:
+        if self.subjects < 1 or self.sequences < 1:
+            raise ValidationError(f"SynthConfig: subjects and sequences must be >= 1, got {self.subjects}, {self.sequences}")
+        if not 30 <= self.min_frames <= self.max_frames:
+            raise ValidationError(f"SynthConfig: need 30 <= min_frames <= max_frames, got {self.min_frames}, {self.max_frames}")
+        if self.num_cameras < 1 or self.width < 16 or self.height < 16:
+            raise ValidationError("SynthConfig: need >= 1 camera and images of at least 16x16 pixels")
+
+
+@dataclass(frozen=True)
+class SynthCamera:
+    """A calibrated camera: intrinsics K (3, 3) [px] for width x height, T_world_cam (4, 4) OpenCV camera->world."""
+
+    serial: str
+    K: np.ndarray
+    T_world_cam: np.ndarray
+    width: int
+    height: int
+
+
+@dataclass(frozen=True)
+class SynthSequence:
+    """One generated sequence in the world frame (see module docstring and notes/CONTRACTS.md)."""
+
+    subject: int
+    sequence_index: int
+    subject_dir: str
+    name: str
+    side: str
+    betas: np.ndarray          # (10,)
+    mano_pose: np.ndarray      # (F, 48) axis-angle, flat-hand convention
+    mano_trans: np.ndarray     # (F, 3) [m]
+    object_name: str
+    ycb_id: int
+    object_pose: np.ndarray    # (F, 4, 4) T_world_obj
+    contact: np.ndarray        # (F,) bool
+    fps: float
+    cameras: tuple[SynthCamera, ...]
+    grasp_type: str
+    ending: str
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.mano_pose.shape[0])
+
+
+class SurfaceSDF:
+    """Approximate signed distance [m] to a watertight mesh: nearest dense surface sample, sign from its normal."""
+
+    def __init__(self, mesh, n: int = 30000, seed: int = 0) -> None:
+        import trimesh
+
+        pts, fid = trimesh.sample.sample_surface_even(mesh, n, seed=seed) if hasattr(trimesh.sample, "sample_surface_even") else (None, None)
+        if pts is None or len(pts) < n // 2:
+            pts, fid = trimesh.sample.sample_surface(mesh, n, seed=seed)
+        self.points = np.asarray(pts)
+        self.normals = np.asarray(mesh.face_normals)[fid]
+        self.tree = cKDTree(self.points)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """x (..., 3) in the mesh frame -> signed distance (...,), negative inside."""
+        d, i = self.tree.query(x.reshape(-1, 3))
+        sign = np.sign(((x.reshape(-1, 3) - self.points[i]) * self.normals[i]).sum(-1))
+        sign[sign == 0] = 1.0
+        return (d * sign).reshape(x.shape[:-1])
+
+
+def min_jerk(s: np.ndarray) -> np.ndarray:
+    """Minimum-jerk time scaling 10 s^3 - 15 s^4 + 6 s^5 of s in [0, 1]."""
+    s = np.clip(s, 0.0, 1.0)
+    return s ** 3 * (10 - 15 * s + 6 * s * s)
+
+
+def _interp_pose(Ra: np.ndarray, pa: np.ndarray, Rb: np.ndarray, pb: np.ndarray, n: int):
+    """n frames from (Ra, pa) to (Rb, pb), minimum-jerk in position and geodesic rotation; includes both ends."""
+    s = min_jerk(np.linspace(0.0, 1.0, n))
+    rel = Rotation.from_matrix(Ra.T @ Rb).as_rotvec()
+    R = Ra @ Rotation.from_rotvec(s[:, None] * rel).as_matrix()
+    p = pa + s[:, None] * (pb - pa)
+    return R, p
+
+
+class HandPoser:
+    """Poses one subject's hand from (global rotation, palm-centre position, per-finger flexion)."""
+
+    def __init__(self, layer, betas: np.ndarray, side: str) -> None:
+        self.layer, self.side = layer, side
+        self.betas = torch.as_tensor(betas, dtype=torch.float64)
+        model = layer.model
+        self.rest_joints = layer.rest_joints(self.betas).detach().numpy()          # (16, 3)
+        rest_verts = layer.shaped_verts(self.betas).detach().numpy()              # (V, 3)
+        self.anchor_ids = anchor_vertex_ids(model)
+        self.palm_rest = rest_verts[self.anchor_ids[-1]]
+        _, self.rest_axes = palm_frame(self.rest_joints, side)
+        n_rest = self.rest_axes[:, 1]
+        tips = rest_verts[self.anchor_ids[:5]]
+        self.axes = np.zeros((16, 3))
+        for f, tip in zip(FINGERS, tips):
+            chain = FINGER_JOINTS[f]
+            children = [self.rest_joints[c] for c in chain[1:]] + [tip]
+            for j, child in zip(chain, children):
+                a = np.cross(child - self.rest_joints[j], n_rest)
+                self.axes[j] = a / np.linalg.norm(a)
+        dominant = np.asarray(model.weights).argmax(axis=1)
+        # The thumb's first link is the thenar part of the palm: it touches whenever the palm does, so only the
+        # thumb's two distal links decide when the thumb stops closing.
+        moving = {f: FINGER_JOINTS[f][1:] if f == "thumb" else FINGER_JOINTS[f] for f in FINGERS}
+        self.finger_verts = {f: np.flatnonzero(np.isin(dominant, moving[f])) for f in FINGERS}
+
+    def local_rotations(self, flex: np.ndarray) -> np.ndarray:
+        """flex (N, 5) or (N, 5, 3) in [0, 1] -> local rotations of joints 1..15 (N, 15, 3) axis-angle.
+
+        flex[:, k] is finger k (T, I, M, R, L); a third axis gives (proximal, middle, distal) joints separately.
+        """
+        flex = np.broadcast_to(flex[..., None], flex.shape + (3,)) if flex.ndim == 2 else flex
+        out = np.zeros((flex.shape[0], 16, 3))
+        for k, f in enumerate(FINGERS):
+            for m, (j, angle) in enumerate(zip(FINGER_JOINTS[f], _MAX_FLEX[f])):
+                out[:, j] = flex[:, k, m:m + 1] * angle * self.axes[j]
+        return out[:, 1:]
+
+    def global_rotation(self, axes_world: np.ndarray) -> np.ndarray:
+        """Global orientation R_g (3, 3) mapping the rest palm frame (u, n, u x n) onto axes_world columns."""
+        return axes_world @ self.rest_axes.T
+
+    def forward(self, R_g: np.ndarray, palm_pos: np.ndarray, flex: np.ndarray):
+        """Pose N frames: R_g (N, 3, 3), palm-centre target (N, 3) [m], flex (N, 5) or (N, 5, 3).
+
+        Returns verts (N, V, 3), joints16 (N, 16, 3), mano_pose (N, 48), trans (N, 3).
+        """
+        n = R_g.shape[0]
+        local = self.local_rotations(flex)
+        pose = np.concatenate([Rotation.from_matrix(R_g).as_rotvec(), local.reshape(n, 45)], axis=1)
+        # The palm vertex lives on the wrist link: x = R_g (x_rest - J0) + J0 + trans.
+        j0 = self.rest_joints[0]
+        trans = palm_pos - (np.einsum("nij,j->ni", R_g, self.palm_rest - j0) + j0)
+        out = self._mano(pose, trans)
+        return out.verts.numpy(), out.joints16.numpy(), pose, trans
+
+    def _mano(self, pose: np.ndarray, trans: np.ndarray):
+        n = pose.shape[0]
+        with torch.no_grad():
+            return self.layer(torch.as_tensor(pose[:, :3]), torch.as_tensor(pose[:, 3:]),
+                              self.betas.expand(n, 10), torch.as_tensor(trans))
+
+
+@dataclass(frozen=True)
+class Grasp:
+    R_g: np.ndarray        # (3, 3)
+    palm_pos: np.ndarray   # (3,) world
+    flex: np.ndarray       # (5, 3) joint flex fractions
+    approach: np.ndarray   # (3,) unit palm normal in the world (towards the object)
+    touching: np.ndarray   # (6,) bool, anchors within CONTACT_GATE_M of the object
+    grasp_type: str
+
+
+def _signed(sdf: SurfaceSDF, T_world_obj: np.ndarray, x_world: np.ndarray) -> np.ndarray:
+    R, t = T_world_obj[:3, :3], T_world_obj[:3, 3]
+    return sdf((x_world - t) @ R)
+
+
+def _surface_along(sdf, T_world_obj, origin, direction, max_dist=0.6, step=0.001):
+    """First point along a ray from `origin` whose signed distance is <= 0 (None if the ray misses)."""
+    s = np.arange(0.0, max_dist, step)
+    pts = origin + s[:, None] * direction
+    d = _signed(sdf, T_world_obj, pts)
+    hit = np.flatnonzero(d <= 0)
+    return None if hit.size == 0 else pts[hit[0]]
+
+
+def _first_stop(poser, sdf, T_world_obj, R_g, palm, fractions, stop_fn, levels, iters):
+    """Per finger, the largest level before `stop_fn` first fires, by a sweep then bisection.
+
+    fractions(level (5,)) -> (5, 3) joint flex fractions; stop_fn(d (V,), tip_d (5,)) -> (5,) bool, where d is
+    the signed distance of every hand vertex to object-or-table and tip_d the tips' distance to the object.
+    """
+    def stops(lv: np.ndarray) -> np.ndarray:          # lv (L, 5) -> (L, 5) bool
+        fl = np.stack([fractions(x) for x in lv])
+        n = len(lv)
+        verts, *_ = poser.forward(np.repeat(R_g[None], n, 0), np.repeat(palm[None], n, 0), fl)
+        d_obj = _signed(sdf, T_world_obj, verts)
+        d = np.minimum(d_obj, verts[..., 2])
+        return np.stack([stop_fn(d[i], d_obj[i, poser.anchor_ids[:5]]) for i in range(n)])
+
+    grid = np.repeat(levels[:, None], 5, 1)
+    hit = stops(grid)
+    lo, hi = np.full(5, levels[-1]), np.full(5, levels[-1])
+    for k in range(5):
+        first = np.flatnonzero(hit[:, k])
+        if first.size:
+            lo[k] = hi[k] = levels[0]
+            if first[0] > 0:
+                lo[k], hi[k] = levels[first[0] - 1], levels[first[0]]
+    for _ in range(iters):
+        mid = (lo + hi) / 2
+        fired = stops(mid[None])[0]
+        hi, lo = np.where(fired, mid, hi), np.where(fired, lo, mid)
+    return lo
+
+
+def close_fingers(poser: HandPoser, sdf: SurfaceSDF, T_world_obj: np.ndarray, R_g: np.ndarray,
+                  palm: np.ndarray) -> np.ndarray:
+    """Two-stage closure -> flex fractions (5, 3).
+
+    Stage 1 flexes all joints of a finger together until any of its vertices is within CONTACT_STOP_M of the
+    object or the table. Stage 2 keeps the proximal joint and curls the two distal joints further until the
+    fingertip touches the object (CONTACT_STOP_M) or the finger would penetrate by more than 1.5 mm.
+    """
+    fv = [poser.finger_verts[f] for f in FINGERS]
+
+    def stage1(d, tip_d):
+        return np.array([d[v].min() <= CONTACT_STOP_M for v in fv])
+
+    f1 = _first_stop(poser, sdf, T_world_obj, R_g, palm, lambda x: np.repeat(x[:, None], 3, 1), stage1,
+                     np.linspace(OPEN_FLEX, 1.0, 23), 6)
+
+    def stage2(d, tip_d):
+        return np.array([(tip_d[k] <= CONTACT_STOP_M) or (d[v].min() < -0.0015) for k, v in enumerate(fv)])
+
+    def curl(g):
+        return np.stack([f1, np.minimum(f1 + g, 1.0), np.minimum(f1 + g, 1.0)], axis=1)
+
+    g = _first_stop(poser, sdf, T_world_obj, R_g, palm, curl, stage2, np.linspace(0.0, 0.8, 17), 5)
+    return curl(g)
+
+
+def fit_grasp(poser: HandPoser, sdf: SurfaceSDF, T_world_obj: np.ndarray, extent: np.ndarray,
+              rng: np.random.Generator, grasp_type: str) -> Grasp | None:
+    """Place the palm against the object and close each finger until it touches; None if the grasp is poor."""
+    centre = T_world_obj[:3, 3] + T_world_obj[:3, :3] @ np.zeros(3)
+    height = extent[2]
+    yaw = rng.uniform(-np.pi, np.pi)
+    if grasp_type == "top":
+        # Palm down, fingers pitched down by up to ~45 degrees so that low objects are reached before the table.
+        pitch = rng.uniform(0.0, 0.8) if height < 0.06 else rng.uniform(0.0, 0.3)
+        fwd = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+        u_w = np.cos(pitch) * fwd + np.sin(pitch) * np.array([0.0, 0.0, -1.0])
+        n_w = -np.sin(pitch) * fwd + np.cos(pitch) * np.array([0.0, 0.0, -1.0])
+        aim = np.array([centre[0], centre[1], 0.6 * height]) + rng.uniform(-0.01, 0.01, 3) * [1, 1, 0]
+        origin = aim - 0.3 * n_w
+    else:
+        n_w = -np.array([np.cos(yaw), np.sin(yaw), 0.0])
+        across = np.array([0.0, 0.0, 1.0])
+        r_w = across if poser.side == "right" else -across
+        u_w = np.cross(n_w, r_w)
+        tilt = Rotation.from_rotvec(n_w * rng.uniform(-0.35, 0.35)).as_matrix()
+        u_w = tilt @ u_w
+        z = float(np.clip(rng.uniform(0.35, 0.6) * height, 0.055, max(0.055, height - 0.02)))
+        origin = np.array([centre[0], centre[1], z]) - 0.3 * n_w
+    axes = np.stack([u_w, n_w, np.cross(u_w, n_w)], axis=1)
+    R_g = poser.global_rotation(axes)
+    hit = _surface_along(sdf, T_world_obj, origin, n_w)
+    if hit is None:
+        return None
+    palm = hit - 0.004 * n_w
+    # Slide the palm back out until the open hand does not penetrate object or table.
+    flex_open = np.full((1, 5), OPEN_FLEX)
+    for _ in range(40):
+        verts, *_ = poser.forward(R_g[None], palm[None], flex_open)
+        d = np.minimum(_signed(sdf, T_world_obj, verts[0]), verts[0, :, 2])
+        if d.min() > -0.001:
+            break
+        palm = palm - 0.002 * n_w
+    else:
+        return None
+    flex = close_fingers(poser, sdf, T_world_obj, R_g, palm)
+    verts, *_ = poser.forward(R_g[None], palm[None], flex[None])
+    d_obj = _signed(sdf, T_world_obj, verts[0])
+    touching = d_obj[poser.anchor_ids] <= CONTACT_GATE_M
+    if d_obj.min() < -0.004 or verts[0, :, 2].min() < -0.004:
+        return None
+    if touching.sum() < 2 or not touching[:5].any():
+        return None
+    return Grasp(R_g, palm, flex, n_w, touching, grasp_type)
+
+
+def rest_pose_on_table(mesh, xy: np.ndarray, yaw: float) -> np.ndarray:
+    """T_world_obj (4, 4) with the object's canonical z up, rotated by yaw, lowest point on z = 0."""
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("z", yaw).as_matrix()
+    lowest = (np.asarray(mesh.vertices) @ T[:3, :3].T)[:, 2].min()
+    T[:3, 3] = [xy[0], xy[1], -lowest]
+    return T
+
+
+def make_camera_rig(cfg: SynthConfig, rng: np.random.Generator) -> tuple[SynthCamera, ...]:
+    """Cameras on a ring around the table, 0.7-1.0 m from the workspace, 35-60 degrees elevation (DexYCB-like)."""
+    cams = []
+    target = np.array([0.0, 0.0, 0.12])
+    scale = cfg.width / 640.0
+    K = np.array([[615.0 * scale, 0.0, cfg.width / 2.0], [0.0, 615.0 * scale, cfg.height / 2.0], [0.0, 0.0, 1.0]])
+    for c in range(cfg.num_cameras):
+        az = 2 * np.pi * c / cfg.num_cameras + rng.uniform(-0.2, 0.2)
+        el = rng.uniform(np.radians(35), np.radians(60))
+        dist = rng.uniform(0.7, 1.0)
+        eye = target + dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        z = (target - eye) / np.linalg.norm(target - eye)
+        x = np.cross(z, [0.0, 0.0, 1.0])
+        x /= np.linalg.norm(x)
+        y = np.cross(z, x)
+        T = np.eye(4)
+        T[:3, :3] = np.stack([x, y, z], axis=1)
+        T[:3, 3] = eye
+        cams.append(SynthCamera(serial=f"{836212060000 + 17 * c + 125}", K=K.copy(), T_world_cam=T,
+                                width=cfg.width, height=cfg.height))
+    return tuple(cams)
+
+
+def s0_split(subject: int, index: int) -> str:
+    """DexYCB s0 split of sequence `index` of `subject` (0-based)."""
+    if index % 5 != 4:
+        return "train"
+    return "val" if subject < 2 else "test"
+
+
+def object_assignment(cfg: SynthConfig) -> dict[tuple[int, int], str]:
+    """Object name per (subject, index): split rank k grasps catalog object k % 20 (see module docstring)."""
+    from dhoi_bench.core.objects import OBJECT_NAMES
+
+    names = OBJECT_NAMES
+    out, rank = {}, {"train": 0, "val": 0, "test": 0}
+    offset = {"train": 0, "val": 7, "test": 13}
+    for s in range(cfg.subjects):
+        for i in range(cfg.sequences):
+            split = s0_split(s, i)
+            out[(s, i)] = names[(rank[split] + offset[split]) % len(names)]
+            rank[split] += 1
+    return out
+
+
+def subject_betas(cfg: SynthConfig, subject: int) -> np.ndarray:
+    """Deterministic betas of a subject (shape varies between subjects, fixed within one)."""
+    return np.random.default_rng([cfg.seed, 1000 + subject]).normal(0.0, 0.8, 10).clip(-2.0, 2.0)
+
+
+def _segment_lengths(rng: np.random.Generator, cfg: SynthConfig, ending: str) -> dict[str, int]:
+    speed = rng.uniform(0.75, 1.35)
+    L = {"approach": 30, "close": 6, "settle": 4, "lift": 32, "hold": 10}
+    if ending == "place":
+        L.update(place=30, release=6, retreat=14)
+    L = {k: max(3, int(round(v / speed * rng.uniform(0.85, 1.15)))) for k, v in L.items()}
+    total = sum(L.values())
+    if total > cfg.max_frames:      # too slow for the clip budget: shorten every segment proportionally
+        L = {k: max(3, int(v * cfg.max_frames / total)) for k, v in L.items()}
+        total = sum(L.values())
+    L["hold"] += max(0, cfg.min_frames - total)
+    return L
+
+
+def make_sequence(cfg: SynthConfig, layer_for, subject: int, index: int, object_name: str,
+                  cameras: tuple[SynthCamera, ...], max_attempts: int = 40) -> SynthSequence:
+    """Generate one sequence deterministically from (cfg.seed, subject, index)."""
+    from dhoi_bench.core.objects import get_spec, load_object
+
+    rng = np.random.default_rng([cfg.seed, subject, index])
+    side = "left" if rng.random() < cfg.left_fraction else "right"
+    betas = subject_betas(cfg, subject)
+    poser = HandPoser(layer_for(side), betas, side)
+    mesh = load_object(object_name)
+    sdf = SurfaceSDF(mesh, seed=int(rng.integers(1 << 31)))
+    lo, hi = np.asarray(mesh.bounds)
+    extent = hi - lo
+    grasp, T0 = None, None
+    for attempt in range(max_attempts):
+        T0 = rest_pose_on_table(mesh, rng.uniform(-0.05, 0.05, 2), rng.uniform(-np.pi, np.pi))
+        height = (np.asarray(mesh.vertices) @ T0[:3, :3].T + T0[:3, 3])[:, 2].max()
+        kind = "top" if height < 0.07 else ("side" if height > 0.16 else ("top", "side")[attempt % 2])
+        grasp = fit_grasp(poser, sdf, T0, np.array([0, 0, height]), rng, kind)
+        if grasp is not None:
+            break
+    if grasp is None:
+        raise ValidationError(f"no acceptable grasp found for {object_name} (subject {subject}, seq {index})")
+    ending = "place" if rng.random() < 0.5 else "hold"
+    L = _segment_lengths(rng, cfg, ending)
+
+    # Key poses of the palm (rotation R_g, palm-centre position).
+    R_grasp, p_grasp = grasp.R_g, grasp.palm_pos
+    back = -grasp.approach
+    p_start = p_grasp + back * rng.uniform(0.15, 0.25) + np.array([0, 0, rng.uniform(0.04, 0.1)])
+    R_start = Rotation.from_rotvec(rng.normal(0, 0.2, 3)).as_matrix() @ R_grasp
+    p_pre = p_grasp + back * 0.02
+    move = np.array([*rng.uniform(-0.12, 0.12, 2), rng.uniform(0.12, 0.2)])
+    yaw = Rotation.from_euler("z", rng.uniform(-0.5, 0.5)).as_matrix()
+    tilt_axis = np.array([*rng.normal(size=2), 0.0])
+    tilt = Rotation.from_rotvec(tilt_axis / np.linalg.norm(tilt_axis) * rng.uniform(-0.3, 0.3)).as_matrix()
+    R_top = (yaw @ tilt if ending == "hold" else yaw) @ R_grasp
+    p_top = p_grasp + move
+    R_list, p_list, flex_list = [], [], []
+
+    def add(R, p, flex):
+        R_list.append(R)
+        p_list.append(p)
+        flex_list.append(flex)
+
+    open_f = np.full((5, 3), OPEN_FLEX)
+    R, p = _interp_pose(R_start, p_start, R_grasp, p_pre, L["approach"])
+    add(R, p, np.repeat(open_f[None], len(p), 0))
+    s = np.linspace(0, 1, L["close"] + 1)[1:, None]
+    add(np.repeat(R_grasp[None], L["close"], 0), p_pre + min_jerk(s) * (p_grasp - p_pre),
+        open_f + s[:, :, None] * (grasp.flex - open_f))
+    contact_start = sum(len(x) for x in p_list)
+    add(np.repeat(R_grasp[None], L["settle"], 0), np.repeat(p_grasp[None], L["settle"], 0),
+        np.repeat(grasp.flex[None], L["settle"], 0))
+    R, p = _interp_pose(R_grasp, p_grasp, R_top, p_top, L["lift"] + 1)
+    add(R[1:], p[1:], np.repeat(grasp.flex[None], L["lift"], 0))
+    add(np.repeat(R_top[None], L["hold"], 0), np.repeat(p_top[None], L["hold"], 0),
+        np.repeat(grasp.flex[None], L["hold"], 0))
+    contact_end = None
+    if ending == "place":
+        p_place = np.array([p_grasp[0] + rng.uniform(-0.12, 0.12), p_grasp[1] + rng.uniform(-0.12, 0.12), p_grasp[2]])
+        R, p = _interp_pose(R_top, p_top, R_top, p_place, L["place"] + 1)
+        # Descend with the final yaw-only orientation so the object lands flat.
+        add(R[1:], p[1:], np.repeat(grasp.flex[None], L["place"], 0))
+        contact_end = sum(len(x) for x in p_list)
+        s = np.linspace(0, 1, L["release"] + 1)[1:, None]
+        add(np.repeat(R_top[None], L["release"], 0), np.repeat(p_place[None], L["release"], 0),
+            grasp.flex + s[:, :, None] * (open_f - grasp.flex))
+        p_away = p_place + (R_top @ R_grasp.T @ back) * 0.15 + np.array([0, 0, 0.05])
+        R, p = _interp_pose(R_top, p_place, R_top, p_away, L["retreat"] + 1)
+        add(R[1:], p[1:], np.repeat(open_f[None], L["retreat"], 0))
+    R_all = np.concatenate(R_list)
+    p_all = np.concatenate(p_list)
+    flex_all = np.concatenate(flex_list)
+    F = len(p_all)
+    _, _, pose, trans = poser.forward(R_all, p_all, flex_all)
+
+    # Object: at rest until grasped, then rigid with the wrist link, at rest again after the release.
+    j0 = poser.rest_joints[0]
+    T_root = np.tile(np.eye(4), (F, 1, 1))
+    T_root[:, :3, :3] = R_all
+    T_root[:, :3, 3] = j0 + trans - np.einsum("nij,j->ni", R_all, j0)
+    T_obj = np.repeat(T0[None], F, 0)
+    hold_end = F if contact_end is None else contact_end
+    attach = np.linalg.inv(T_root[contact_start]) @ T0
+    T_obj[contact_start:hold_end] = T_root[contact_start:hold_end] @ attach
+    if contact_end is not None:
+        T_obj[hold_end:] = T_obj[hold_end - 1]
+        T_obj[hold_end:, 2, 3] -= (np.asarray(mesh.vertices) @ T_obj[hold_end - 1, :3, :3].T
+                                   + T_obj[hold_end - 1, :3, 3])[:, 2].min()
+    contact = np.zeros(F, bool)
+    contact[contact_start:hold_end] = True
+    return SynthSequence(
+        subject=subject, sequence_index=index, subject_dir=f"202001{subject % 28 + 1:02d}-subject-{subject + 1:02d}",
+        name=f"202001{subject % 28 + 1:02d}_{9 + index // 60:02d}{index % 60:02d}00", side=side, betas=betas,
+        mano_pose=pose, mano_trans=trans, object_name=object_name, ycb_id=get_spec(object_name).ycb_id,
+        object_pose=T_obj, contact=contact, fps=cfg.fps, cameras=cameras, grasp_type=grasp.grasp_type, ending=ending)
+
+
+def generate(cfg: SynthConfig, layer_for=None) -> Iterator[SynthSequence]:
+    """All sequences of the dataset in (subject, index) order. `layer_for(side)` gives a ManoLayer."""
+    if layer_for is None:
+        from dhoi_bench.core.mano import ManoLayer, load_mano
+
+        layers = {}
+
+        def layer_for(side: str):
+            if side not in layers:
+                layers[side] = ManoLayer(load_mano(None, side=side)).double()
+            return layers[side]
+    cameras = make_camera_rig(cfg, np.random.default_rng([cfg.seed, 7]))
+    objects = object_assignment(cfg)
+    for s in range(cfg.subjects):
+        for i in range(cfg.sequences):
+            yield make_sequence(cfg, layer_for, s, i, objects[(s, i)], cameras)
