@@ -41,18 +41,18 @@ WRIST = np.array([-0.045, 0.0, 0.0])
 # (proximal, middle, distal incl. the fingertip pad) [m], radii at MCP, PIP, DIP, tip [m].
 FINGERS = {
     "index": dict(first=1, mcp=(0.088, -0.026), angle=-8.0, lengths=(0.040, 0.024, 0.022),
-                  radii=(0.0086, 0.0078, 0.0071, 0.0064)),
+                  radii=(0.0099, 0.0090, 0.0082, 0.0074)),
     "middle": dict(first=4, mcp=(0.092, -0.006), angle=-1.0, lengths=(0.044, 0.028, 0.023),
-                   radii=(0.0088, 0.0080, 0.0073, 0.0066)),
+                   radii=(0.0101, 0.0092, 0.0084, 0.0076)),
     "little": dict(first=7, mcp=(0.079, 0.032), angle=14.0, lengths=(0.032, 0.020, 0.020),
-                   radii=(0.0074, 0.0068, 0.0062, 0.0056)),
+                   radii=(0.0085, 0.0078, 0.0071, 0.0064)),
     "ring": dict(first=10, mcp=(0.087, 0.0135), angle=6.0, lengths=(0.041, 0.027, 0.022),
-                 radii=(0.0082, 0.0076, 0.0069, 0.0062)),
+                 radii=(0.0094, 0.0087, 0.0079, 0.0071)),
 }
 # Thumb: CMC (joint 13) offset from the wrist [m], direction, lengths metacarpal, proximal, distal [m], radii.
 THUMB = dict(first=13, cmc=(0.022, -0.006, -0.020), direction=(0.70, -0.12, -0.70),
-             lengths=(0.044, 0.031, 0.027), radii=(0.0125, 0.0105, 0.0090, 0.0076))
-PALM_RADIUS = 0.0115  # half thickness of the palm slab [m]
+             lengths=(0.044, 0.031, 0.027), radii=(0.0144, 0.0121, 0.0103, 0.0087))
+PALM_RADIUS = 0.0165  # half thickness of the palm slab [m] (adult palm ~3.3 cm thick, ~0.35 kg hand)
 # Palm outline in the (x - wrist_x, z) plane [m], counter-clockwise seen from +y.
 PALM_OUTLINE = np.array([[0.0, -0.019], [0.084, -0.026], [0.088, -0.006], [0.083, 0.0135],
                          [0.077, 0.031], [0.0, 0.019]])
@@ -316,7 +316,7 @@ def joint_regressor(verts: np.ndarray, joints: np.ndarray, rays: dict[str, dict]
     for ray in rays.values():
         for s in range(3):
             axes[ray["first"] + s] = ray["axis"]
-            radius[ray["first"] + s] = 1.7 * ray["radii"][s]
+            radius[ray["first"] + s] = (2.2 if s == 0 else 1.7) * ray["radii"][s]
     reg = np.zeros((16, len(verts)))
     for j in range(16):
         rel = verts - joints[j]

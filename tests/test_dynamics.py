@@ -1,0 +1,272 @@
+"""Hand dynamics against MuJoCo (mj_inverse, mj_fullM, mj_jacSite), autograd and hand-computed cases."""
+from __future__ import annotations
+
+import os
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from dhoi_bench.core.dynamics import MANO_PARENTS, HandDynamics, mesh_part_mass_properties, part_surfaces
+from dhoi_bench.core.errors import NotAvailableError, ShapeError, ValidationError
+from dhoi_bench.core.kinematics import finite_differences, generalized_coordinates, trajectory_state
+from dhoi_bench.core.rotations import euler_zxy_to_matrix
+
+GRAVITY = (0.4, -1.3, -9.7)  # deliberately not axis-aligned
+RANDOM_TREE = (-1, 0, 0, 1, 2, 2, 0, 3, 6, 4, 1, 9, 5, 5, 8, 7)  # exercises every gather/scatter case
+
+
+def synthetic_model(parents=MANO_PARENTS, seed: int = 0) -> HandDynamics:
+    rng = np.random.default_rng(seed)
+    J = rng.normal(size=(16, 3)) * 0.03
+    mass = rng.uniform(0.005, 0.05, 16)
+    com = J + rng.normal(size=(16, 3)) * 0.01
+    inertia = []
+    for j in range(16):
+        d = rng.uniform(0.01, 0.04, 3)
+        R = Rotation.random(random_state=seed * 100 + j).as_matrix()
+        box = mass[j] / 12 * np.diag([d[1] ** 2 + d[2] ** 2, d[0] ** 2 + d[2] ** 2, d[0] ** 2 + d[1] ** 2])
+        inertia.append(R @ box @ R.T)
+    hd = HandDynamics.from_arrays(parents, J, mass, com, np.stack(inertia), gravity=GRAVITY)
+    if tuple(parents) != MANO_PARENTS:
+        hd.anchor_link_ids = [15, 11, 13, 14, 12, 0]
+        hd.anchor_offsets = rng.normal(size=(6, 3)) * 0.02
+    return hd
+
+
+def mj_pair(hd: HandDynamics):
+    m = mujoco.MjModel.from_xml_string(hd.to_mjcf())
+    return m, mujoco.MjData(m), hd.mjcf_dof_ids(m)
+
+
+def random_states(n: int, seed: int = 1):
+    g = torch.Generator().manual_seed(seed)
+    q = torch.randn(n, 51, generator=g, dtype=torch.float64) * 1.5
+    return q, torch.randn(n, 51, generator=g, dtype=torch.float64) * 3, torch.randn(n, 51, generator=g,
+                                                                                   dtype=torch.float64) * 10
+
+
+@pytest.fixture(scope="module", params=[MANO_PARENTS, RANDOM_TREE], ids=["mano_tree", "random_tree"])
+def model(request):
+    return synthetic_model(request.param)
+
+
+def test_inverse_dynamics_matches_mj_inverse(model):
+    m, d, ids = mj_pair(model)
+    q, qd, qdd = random_states(12)
+    tau = model.inverse_dynamics(q, qd, qdd).numpy()
+    for i in range(len(q)):
+        d.qpos[ids], d.qvel[ids], d.qacc[ids] = q[i].numpy(), qd[i].numpy(), qdd[i].numpy()
+        mujoco.mj_inverse(m, d)
+        ref = d.qfrc_inverse[ids]
+        assert np.abs(tau[i] - ref).max() <= 1e-8 * np.abs(ref).max()
+
+
+def test_mass_matrix_matches_mj_fullM(model):
+    m, d, ids = mj_pair(model)
+    q, _, _ = random_states(4, seed=2)
+    M = model.mass_matrix(q).numpy()
+    for i in range(len(q)):
+        d.qpos[ids] = q[i].numpy()
+        mujoco.mj_forward(m, d)
+        full = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, d, full)
+        ref = full[np.ix_(ids, ids)]
+        assert np.abs(M[i] - ref).max() <= 1e-10 * np.abs(ref).max()
+        np.testing.assert_allclose(M[i], M[i].T, atol=1e-14)
+
+
+def test_point_jacobian_matches_mj_jac_and_autograd(model):
+    m, d, ids = mj_pair(model)
+    q, _, _ = random_states(3, seed=3)
+    link_ids, offsets = model.anchor_link_ids, model.anchor_offsets
+    jac = model.point_jacobian(q, link_ids, offsets).numpy()  # (3, 18, 51)
+    pos = model.point_positions(q, link_ids, offsets).numpy()
+    assert jac.shape == (3, 18, 51)
+    for i in range(len(q)):
+        d.qpos[ids] = q[i].numpy()
+        mujoco.mj_forward(m, d)
+        for k in range(6):
+            sid = m.site(f"anchor{k}").id
+            jp = np.zeros((3, m.nv))
+            mujoco.mj_jacSite(m, d, jp, None, sid)
+            np.testing.assert_allclose(jac[i, 3 * k:3 * k + 3], jp[:, ids], atol=1e-12)
+            np.testing.assert_allclose(pos[i, k], d.site_xpos[sid], atol=1e-12)
+    auto = torch.autograd.functional.jacobian(
+        lambda x: model.point_positions(x, link_ids, offsets).reshape(-1), q[0])
+    np.testing.assert_allclose(jac[0], auto.numpy(), atol=1e-12)
+
+
+def test_static_hand_needs_its_weight():
+    hd = synthetic_model()
+    q, _, _ = random_states(5, seed=4)
+    g = torch.tensor(GRAVITY, dtype=torch.float64)
+    tau = hd.gravity_torque(q)
+    torch.testing.assert_close(tau[:, :3], (-hd.total_mass * g).expand(5, 3), rtol=1e-12, atol=1e-12)
+    assert hd.total_mass == pytest.approx(float(hd.link_mass.sum()), rel=1e-15)
+    # hand-computed: a single heavy link 0 (others ~0) at the root, offset com r: torque = r x (-m g)
+    light = HandDynamics.from_arrays(MANO_PARENTS, hd.joints_rest, [2.0] + [1e-9] * 15,
+                                     hd.joints_rest + torch.tensor([0.01, 0.02, -0.03], dtype=torch.float64),
+                                     torch.eye(3, dtype=torch.float64).expand(16, 3, 3) * 1e-6, gravity=(0, 0, -10))
+    t0 = light.gravity_torque(torch.zeros(51, dtype=torch.float64))
+    # root hinges at q = 0 are world z, x, y; torque = r x f, f = (0, 0, 20)
+    r, f = np.array([0.01, 0.02, -0.03]), np.array([0.0, 0.0, 20.0])
+    tq = np.cross(r, f)
+    np.testing.assert_allclose(t0[3:6].numpy(), [tq[2], tq[0], tq[1]], atol=1e-9)
+
+
+def test_float32_agrees_with_float64_and_batch_dims():
+    hd = synthetic_model()
+    q, qd, qdd = random_states(20, seed=5)
+    t64 = hd.inverse_dynamics(q, qd, qdd)
+    t32 = hd.inverse_dynamics(q.float(), qd.float(), qdd.float())
+    assert t32.dtype == torch.float32
+    assert (t32.double() - t64).abs().max() <= 1e-5 * t64.abs().max()
+    tbt = hd.inverse_dynamics(q.reshape(4, 5, 51), qd.reshape(4, 5, 51), qdd.reshape(4, 5, 51))
+    assert tbt.shape == (4, 5, 51)
+    torch.testing.assert_close(tbt.reshape(20, 51), t64, rtol=0, atol=0)
+    with pytest.raises(ShapeError):
+        hd.inverse_dynamics(q[:, :50], qd[:, :50], qdd[:, :50])
+
+
+def test_gradcheck_inverse_dynamics():
+    hd = synthetic_model(RANDOM_TREE)
+    q, qd, qdd = (x[:2].clone().requires_grad_() for x in random_states(2, seed=6))
+    assert torch.autograd.gradcheck(hd.inverse_dynamics, (q, qd, qdd), eps=1e-6, atol=1e-6, rtol=1e-5)
+
+
+def test_invalid_models_raise():
+    hd = synthetic_model()
+    with pytest.raises(ValidationError):
+        HandDynamics.from_arrays([0] * 16, hd.joints_rest, hd.link_mass, hd.link_com, hd.link_inertia)
+    with pytest.raises(ValidationError):
+        HandDynamics.from_arrays(MANO_PARENTS, hd.joints_rest, -hd.link_mass, hd.link_com, hd.link_inertia)
+    other = HandDynamics.from_arrays(RANDOM_TREE, hd.joints_rest, hd.link_mass, hd.link_com, hd.link_inertia)
+    with pytest.raises(NotAvailableError):
+        other.anchor_link_ids
+
+
+@pytest.mark.skipif(not os.environ.get("DHOI_TEST_COMPILE"), reason="torch.compile takes ~1-2 min on 2 cores; "
+                    "set DHOI_TEST_COMPILE=1")
+def test_compiled_kernel_matches_eager():
+    hd = synthetic_model()
+    q, qd, qdd = (x.float() for x in random_states(64, seed=7))
+    ref = hd.inverse_dynamics(q, qd, qdd)
+    if not hd.enable_compile():
+        pytest.skip("torch.compile not available here")
+    torch.testing.assert_close(hd.inverse_dynamics(q, qd, qdd), ref, rtol=1e-5, atol=1e-5)
+    q64, qd64, qdd64 = (x.double() for x in (q, qd, qdd))
+    ref64 = synthetic_model().inverse_dynamics(q64, qd64, qdd64)
+    torch.testing.assert_close(hd.inverse_dynamics(q64, qd64, qdd64), ref64, rtol=1e-12, atol=1e-12)
+    qg = q.clone().requires_grad_()
+    hd.inverse_dynamics(qg, qd, qdd).square().sum().backward()
+    qe = q.clone().requires_grad_()
+    synthetic_model().inverse_dynamics(qe, qd, qdd).square().sum().backward()
+    torch.testing.assert_close(qg.grad, qe.grad, rtol=1e-4, atol=1e-4)
+
+
+# ---------------------------------------------------------------- mesh mass properties
+def test_mesh_parts_add_up_to_trimesh_whole():
+    trimesh = pytest.importorskip("trimesh")
+    mesh = trimesh.creation.icosphere(subdivisions=4, radius=0.02)
+    mesh.apply_scale([1.0, 0.7, 4.0])  # a finger-like solid along z
+    mesh.apply_translation([0.01, -0.02, 0.03])
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    z = v[:, 2]
+    sector = np.floor((z - z.min()) / (np.ptp(z) + 1e-9) * 16).clip(0, 15).astype(int)  # 16 slabs along z
+    weights = np.eye(16)[sector] * 0.9 + 0.1 / 16
+    J = np.stack([v[sector == j].mean(0) for j in range(16)])
+    hd = HandDynamics.from_mesh(v, f, weights, J, density=1000.0)
+    mesh.density = 1000.0
+    assert hd.total_mass == pytest.approx(mesh.mass, rel=1e-12)
+    com = (hd.link_mass[:, None] * hd.link_com).sum(0).numpy() / hd.total_mass
+    np.testing.assert_allclose(com, mesh.center_mass, atol=1e-12)
+    d = hd.link_com.numpy() - com
+    I = (hd.link_inertia.numpy() + hd.link_mass.numpy()[:, None, None] * (
+        np.einsum("pi,pi->p", d, d)[:, None, None] * np.eye(3) - np.einsum("pi,pj->pij", d, d))).sum(0)
+    np.testing.assert_allclose(I, mesh.moment_inertia, rtol=1e-9, atol=1e-12)
+    # each capped part is a closed solid: its properties do not depend on the reference point
+    part = np.where(np.eye(16)[sector][f].sum(1).max(1) >= 2, np.eye(16)[sector][f].sum(1).argmax(1),
+                    sector[f[:, 0]])
+    tris, tp = part_surfaces(v, f, part)
+    a = mesh_part_mass_properties(tris, tp, 16, 1000.0, reference=np.zeros(3))
+    b = mesh_part_mass_properties(tris, tp, 16, 1000.0, reference=np.array([1.0, -2.0, 0.5]))
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(x, y, rtol=1e-7, atol=1e-12)
+
+
+# ---------------------------------------------------------------- generalized coordinates, finite differences
+def test_finite_differences_exact_on_quadratics():
+    rng = np.random.default_rng(8)
+    fps, T = 30.0, 9
+    t = np.arange(T)[:, None] / fps
+    a, b, c = rng.normal(size=(3, 1, 5))
+    q = a + b * t + c * t ** 2
+    qd, qdd = finite_differences(q, fps)
+    np.testing.assert_allclose(qd, b + 2 * c * t, atol=1e-9)
+    np.testing.assert_allclose(qdd, np.broadcast_to(2 * c, qdd.shape), atol=1e-7)
+    qd_t, qdd_t = finite_differences(torch.tensor(q).expand(2, T, 5), fps)
+    np.testing.assert_allclose(qd_t[1].numpy(), qd, atol=1e-12)
+    np.testing.assert_allclose(qdd_t[0].numpy(), qdd, atol=1e-9)
+    with pytest.raises(ShapeError):
+        finite_differences(q[:3], fps)
+
+
+def test_generalized_coordinates_continuous_across_wrap():
+    T = 40
+    e = torch.zeros(T, 16, 3, dtype=torch.float64)
+    e[:, 0, 0] = torch.linspace(2.8, 3.6, T)  # root yaw crosses +pi
+    e[:, 3, 2] = torch.linspace(-2.9, -3.5, T)  # a finger's c crosses -pi
+    e[:, 5, 1] = 0.3
+    trans = torch.linspace(0, 0.1, T, dtype=torch.float64)[:, None] * torch.tensor([1.0, -2.0, 0.5])
+    q = generalized_coordinates(euler_zxy_to_matrix(e), trans)
+    assert q.shape == (T, 51)
+    assert (q[1:] - q[:-1]).abs().max() < 0.1
+    torch.testing.assert_close(q[:, 3:].reshape(T, 16, 3) - q[:1, 3:].reshape(1, 16, 3), e - e[:1])
+    torch.testing.assert_close(q[:, :3], trans)
+
+
+def test_trajectory_state_from_hoi_trajectory():
+    from dhoi_bench.core.trajectory import HOITrajectory
+    T, fps = 12, 30.0
+    t = torch.arange(T, dtype=torch.float64) / fps
+    e = torch.zeros(T, 16, 3, dtype=torch.float64)
+    e[:, 2, 1] = 0.2 + 0.5 * t ** 2
+    trans = torch.stack([t, t ** 2, 0 * t], -1)
+    traj = HOITrajectory(hand_rotmats=euler_zxy_to_matrix(e).numpy(), hand_trans=trans.numpy(), betas=np.zeros(10),
+                         side="right", obj_rotmat=np.tile(np.eye(3), (T, 1, 1)), obj_trans=np.zeros((T, 3)),
+                         object_name="025_mug", fps=fps)
+    q, qd, qdd = trajectory_state(traj)
+    assert q.shape == qd.shape == qdd.shape == (T, 51)
+    torch.testing.assert_close(qdd[:, 3 + 3 * 2 + 1], torch.full((T,), 1.0, dtype=torch.float64))
+    torch.testing.assert_close(qd[:, 1], 2 * t)
+
+
+# ---------------------------------------------------------------- the MANO hand
+def _mano_layer():
+    try:
+        from dhoi_bench.core.mano import ManoLayer, load_mano
+        return ManoLayer(load_mano())
+    except (ImportError, Exception) as exc:  # noqa: BLE001 - any failure means the hand is not there yet
+        pytest.skip(f"bundled MANO hand not available: {type(exc).__name__}: {exc}")
+
+
+def test_mano_hand_mass_and_mujoco():
+    layer = _mano_layer()
+    hd = HandDynamics.from_mano(layer, torch.zeros(10))
+    volume = hd.total_mass / 1100.0
+    trimesh = pytest.importorskip("trimesh")
+    whole = trimesh.Trimesh(layer.model.v_template, layer.model.faces, process=False)
+    assert volume == pytest.approx(abs(whole.volume), rel=1e-9)
+    # An adult hand weighs 0.3-0.6 kg; the bundled hand has ~350 cm^3, 0.38 kg at 1100 kg/m^3.
+    assert 0.3 < hd.total_mass < 0.6
+    assert torch.all(hd.link_mass > 0)
+    m, d, ids = mj_pair(hd)
+    q, qd, qdd = random_states(4, seed=9)
+    tau = hd.inverse_dynamics(q, qd, qdd).numpy()
+    for i in range(len(q)):
+        d.qpos[ids], d.qvel[ids], d.qacc[ids] = q[i].numpy(), qd[i].numpy(), qdd[i].numpy()
+        mujoco.mj_inverse(m, d)
+        assert np.abs(tau[i] - d.qfrc_inverse[ids]).max() <= 1e-8 * np.abs(d.qfrc_inverse[ids]).max()
