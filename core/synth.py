@@ -387,6 +387,12 @@ def object_assignment(cfg: SynthConfig) -> dict[tuple[int, int], str]:
     return out
 
 
+def sequence_names(subject: int, index: int) -> tuple[str, str]:
+    """DexYCB-style folder names (subject_dir "YYYYMMDD-subject-NN", sequence "YYYYMMDD_HHMMSS") of a sequence."""
+    day = f"202001{subject % 28 + 1:02d}"
+    return f"{day}-subject-{subject + 1:02d}", f"{day}_{9 + index // 60:02d}{index % 60:02d}00"
+
+
 def subject_betas(cfg: SynthConfig, subject: int) -> np.ndarray:
     """Deterministic betas of a subject (shape varies between subjects, fixed within one)."""
     return np.random.default_rng([cfg.seed, 1000 + subject]).normal(0.0, 0.8, 10).clip(-2.0, 2.0)
@@ -498,9 +504,9 @@ def make_sequence(cfg: SynthConfig, layer_for, subject: int, index: int, object_
                                    + T_obj[hold_end - 1, :3, 3])[:, 2].min()
     contact = np.zeros(F, bool)
     contact[contact_start:hold_end] = True
+    subject_dir, name = sequence_names(subject, index)
     return SynthSequence(
-        subject=subject, sequence_index=index, subject_dir=f"202001{subject % 28 + 1:02d}-subject-{subject + 1:02d}",
-        name=f"202001{subject % 28 + 1:02d}_{9 + index // 60:02d}{index % 60:02d}00", side=side, betas=betas,
+        subject=subject, sequence_index=index, subject_dir=subject_dir, name=name, side=side, betas=betas,
         mano_pose=pose, mano_trans=trans, object_name=object_name, ycb_id=get_spec(object_name).ycb_id,
         object_pose=T_obj, contact=contact, fps=cfg.fps, cameras=cameras, grasp_type=grasp.grasp_type, ending=ending)
 

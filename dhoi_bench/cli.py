@@ -16,6 +16,11 @@ def _not_yet(feature: str) -> Callable[[object], int]:
     return run
 
 
+def _data_synth(cfg: configs.DataSynthConfig) -> int:
+    from dhoi_bench.commands.data import synth
+    return synth(cfg)
+
+
 def _hand_info(cfg: configs.HandInfoConfig) -> int:
     from dhoi_bench.commands.hand import info
     return info(cfg)
@@ -28,7 +33,7 @@ def _hand_export(cfg: configs.HandExportConfig) -> int:
 
 # (command, subcommand or None, config class, runner, help)
 COMMANDS: list[tuple[str, str | None, type, Callable, str]] = [
-    ("data", "synth", configs.DataSynthConfig, _not_yet("data synth"), "generate the built-in DexYCB-format dataset"),
+    ("data", "synth", configs.DataSynthConfig, _data_synth, "generate the built-in DexYCB-format dataset"),
     ("data", "estimates", configs.DataEstimatesConfig, _not_yet("data estimates"), "write framewise estimates"),
     ("data", "features", configs.DataFeaturesConfig, _not_yet("data features"), "cache visual features"),
     ("train", None, configs.TrainConfig, _not_yet("train"), "train the DynamicHOI refinement network"),

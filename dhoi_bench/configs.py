@@ -35,14 +35,19 @@ class HandExportConfig:
 
 @dataclass(frozen=True)
 class DataSynthConfig:
-    out: Path = _help("output dataset root (DexYCB layout)")
+    out: Path = _help("output dataset root (DexYCB layout)", default=Path("data/synth"))
     subjects: int = _help("number of subjects", default=10)
-    sequences: int = _help("sequences per subject", default=10)
+    sequences: int = _help("sequences per subject (>= 15 puts every object in the s0 test split)", default=15)
     seed: int = _help("random seed", default=0)
+    cameras: int = _help("cameras per sequence", default=2)
+    width: int = _help("image width [px] (intrinsics scaled from 640x480)", default=320)
+    height: int = _help("image height [px]", default=240)
+    render: bool = _help("render color/seg/depth images", default=True)
+    workers: int = _help("parallel worker processes", default=2)
 
     def __post_init__(self) -> None:
-        _positive("subjects", self.subjects)
-        _positive("sequences", self.sequences)
+        for name in ("subjects", "sequences", "cameras", "width", "height", "workers"):
+            _positive(name, getattr(self, name))
 
 
 @dataclass(frozen=True)

@@ -38,6 +38,7 @@ Conventions and choices:
 from __future__ import annotations
 
 import io
+import fcntl
 import json
 import os
 import re
@@ -328,6 +329,13 @@ def _update_manifest(root: Path, seq_key: str, config: Mapping[str, Any] | None,
     except PackageNotFoundError:
         gen_version = "unknown"
     path = root / "manifest.json"
+    # Several writer processes may finish sequences at once: serialise the read-modify-write with a lock file.
+    with open(root / ".manifest.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        _update_manifest_locked(path, seq_key, config, seed, render, gen_version)
+
+
+def _update_manifest_locked(path: Path, seq_key: str, config, seed, render: bool, gen_version: str) -> None:
     manifest: dict[str, Any] = {}
     if path.is_file():
         try:
