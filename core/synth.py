@@ -413,7 +413,7 @@ def _segment_lengths(rng: np.random.Generator, cfg: SynthConfig, ending: str) ->
 
 
 def make_sequence(cfg: SynthConfig, layer_for, subject: int, index: int, object_name: str,
-                  cameras: tuple[SynthCamera, ...], max_attempts: int = 40) -> SynthSequence:
+                  cameras: tuple[SynthCamera, ...], max_attempts: int = 150) -> SynthSequence:
     """Generate one sequence deterministically from (cfg.seed, subject, index)."""
     from dhoi_bench.core.objects import get_spec, load_object
 
