@@ -27,6 +27,7 @@ from scipy.spatial.transform import Rotation
 
 from dhoi_bench.core.anchors import FINGER_JOINTS, anchor_vertex_ids, palm_frame
 from dhoi_bench.core.errors import ValidationError
+from dhoi_bench.core.trajectory import HOITrajectory
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 FINGERS: tuple[str, ...] = ("thumb", "index", "middle", "ring", "little")
@@ -527,3 +528,13 @@ def generate(cfg: SynthConfig, layer_for=None) -> Iterator[SynthSequence]:
     for s in range(cfg.subjects):
         for i in range(cfg.sequences):
             yield make_sequence(cfg, layer_for, s, i, objects[(s, i)], cameras)
+
+
+def sequence_to_trajectory(seq: SynthSequence) -> HOITrajectory:
+    """The ground truth of a sequence as a world-frame HOITrajectory (clip id = subject_dir/name)."""
+    F = seq.num_frames
+    rot = Rotation.from_rotvec(seq.mano_pose.reshape(F * 16, 3)).as_matrix().reshape(F, 16, 3, 3)
+    return HOITrajectory(hand_rotmats=rot, hand_trans=seq.mano_trans, betas=seq.betas, side=seq.side,
+                         obj_rotmat=seq.object_pose[:, :3, :3], obj_trans=seq.object_pose[:, :3, 3],
+                         object_name=seq.object_name, fps=seq.fps, frame="world", gravity=GRAVITY,
+                         contact=seq.contact, clip_id=f"{seq.subject_dir}_{seq.name}")
