@@ -36,7 +36,7 @@ def _exact_signed(mesh, T_world_obj, x_world):
 
 
 @pytest.mark.parametrize("obj,subject,index", [("025_mug", 2, 1), ("005_tomato_soup_can", 0, 2),
-                                               ("003_cracker_box", 1, 3), ("011_banana", 2, 0)])
+                                               ("003_cracker_box", 1, 3), ("010_potted_meat_can", 2, 0)])
 def test_contact_geometry_and_plausibility(obj, subject, index):
     seq = _seq(obj, subject, index)
     F = seq.num_frames
