@@ -1,0 +1,190 @@
+"""Contract tests of the relocate tasks (dhoi_bench.envs), parametrised over every registered task."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+gym = pytest.importorskip("gymnasium")
+pytest.importorskip("mujoco")
+
+from gymnasium.utils.env_checker import check_env  # noqa: E402
+
+import dhoi_bench.envs as E  # noqa: E402
+from dhoi_bench.core.errors import DhoiError, FormatError, MissingFileError, NotAvailableError, ValidationError  # noqa: E402
+from dhoi_bench.envs.reference_plan import transform_arm, yaw_matrix  # noqa: E402
+from dhoi_bench.envs.relocate import OBS_DIM, REWARD_TERMS, RelocateConfig  # noqa: E402
+from dhoi_bench.retarget import constants as C  # noqa: E402
+from dhoi_bench.retarget.adroit import forward_sites  # noqa: E402
+
+TASKS = list(E.TASK_NAMES)
+
+
+@pytest.fixture(scope="session")
+def cache_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("dhoi-cache")
+
+
+@pytest.fixture(scope="session")
+def references(cache_dir):
+    return {t: E.load_reference(t, cache_dir=cache_dir) for t in TASKS}
+
+
+def make(task, references, cache_dir, **cfg):
+    return E.RelocateEnv(references[task], E.TASKS[task], RelocateConfig(**cfg), cache_dir=cache_dir)
+
+
+def test_eight_tasks_registered():
+    assert len(TASKS) == 8
+    for t in TASKS:
+        assert E.gym_id(t) in gym.registry
+    assert E.gym_id("relocate_mug") == "dhoi/Relocate-mug-v0"
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_check_env(task, references, cache_dir):
+    env = make(task, references, cache_dir, training=True)
+    check_env(env, skip_render_check=True)
+    assert env.observation_space.shape == (OBS_DIM,) and env.observation_space.dtype == np.float32
+    assert env.action_space.dtype == np.float32
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_reward_is_sum_of_terms_and_no_nan(task, references, cache_dir):
+    env = make(task, references, cache_dir, action_mode="absolute")
+    rng = np.random.default_rng(0)
+    obs, _ = env.reset(seed=1)
+    n_episodes, seen = 0, set()
+    for _ in range(250):
+        obs, r, term, trunc, info = env.step(rng.uniform(-1, 1, 30))
+        assert np.isfinite(obs).all() and np.isfinite(r)
+        assert r == pytest.approx(sum(info[k] for k in REWARD_TERMS), abs=1e-9)
+        assert info["action_mode"] == "absolute"
+        seen.add(info["phase"])
+        if term or trunc:
+            assert {"success@10", "success@5", "success@3"} <= set(info)
+            obs, _ = env.reset()
+            n_episodes += 1
+    assert n_episodes >= 2 and "approach" in seen
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_identical_rollouts_under_seed(task, references, cache_dir):
+    outs = []
+    for _ in range(2):
+        env = make(task, references, cache_dir)
+        env.action_space.seed(3)
+        obs, info = env.reset(seed=7)
+        traj = [obs]
+        for _ in range(20):
+            obs, r, *_ = env.step(env.action_space.sample())
+            traj.append(obs)
+            traj.append(np.array([r], np.float32))
+        outs.append((np.concatenate(traj), info["goal"]))
+    np.testing.assert_array_equal(outs[0][0], outs[1][0])
+    np.testing.assert_array_equal(outs[0][1], outs[1][1])
+    env = make(task, references, cache_dir)
+    _, other = env.reset(seed=8)
+    assert not np.array_equal(other["goal"], outs[0][1])
+
+
+def test_evaluation_runs_full_episode_and_training_can_terminate(references, cache_dir):
+    task = "relocate_mug"
+    env = make(task, references, cache_dir, episode_steps=60)
+    env.reset(seed=0)
+    n, done = 0, False
+    while not done:
+        _, _, term, trunc, info = env.step(-np.ones(30))
+        n += 1
+        assert not term
+        done = trunc
+    assert n == 60
+    env = make(task, references, cache_dir, training=True, action_mode="absolute")
+    env.reset(seed=0)
+    for n in range(200):
+        _, _, term, trunc, _ = env.step(-np.ones(30))  # hand driven to its limits: fails the pre-grasp
+        if term or trunc:
+            break
+    assert term and n < 60
+
+
+def test_arm_transform_matches_forward_kinematics(references):
+    from dhoi_bench.retarget.adroit import hand_model, site_ids
+    import mujoco
+
+    model, _ = hand_model()
+    d = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, d)
+    from dhoi_bench.envs.reference_plan import ForearmRest
+
+    fid = model.body("forearm").id
+    rest = ForearmRest(d.xpos[fid].copy(), d.xmat[fid].reshape(3, 3).copy())
+    ref = references["relocate_mug"]
+    R_g, t_g = yaw_matrix(np.radians(12.0)), np.array([0.01, -0.03, 0.0])
+    q = transform_arm(ref.robot_qpos[::10], R_g, t_g, rest)
+    kp = forward_sites(model, q, site_ids(model, C.ROBOT_KEYPOINT_SITES))
+    np.testing.assert_allclose(kp, ref.robot_keypoints[::10] @ R_g.T + t_g, atol=1e-6)
+
+
+def test_open_loop_replay_lifts(references, cache_dir, capsys):
+    lifted = []
+    for task in TASKS:
+        env = make(task, references, cache_dir)
+        env.reset(seed=0)
+        rise, done = 0.0, False
+        while not done:
+            _, _, term, trunc, info = env.step(np.zeros(30))
+            rise = max(rise, info["object_rise"])
+            done = term or trunc
+        if rise > 0.03:
+            lifted.append(task)
+    with capsys.disabled():
+        print(f"\nopen-loop replay lifts the object > 3 cm in {len(lifted)}/8 tasks: {lifted}")
+    assert len(lifted) >= 1
+
+
+def test_bad_sources_give_clear_errors(tmp_path, cache_dir):
+    with pytest.raises(MissingFileError, match="does not exist"):
+        E.load_reference("relocate_mug", tmp_path / "nope.npz")
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, x=np.zeros(3))
+    with pytest.raises(FormatError, match="not a RobotReference"):
+        E.load_reference("relocate_mug", bad)
+    txt = tmp_path / "ref.txt"
+    txt.write_text("hello")
+    with pytest.raises(FormatError):
+        E.load_reference("relocate_mug", txt)
+    empty = tmp_path / "src"
+    empty.mkdir()
+    with pytest.raises(MissingFileError, match="source.json"):
+        E.make_task("relocate_mug", source=empty, cache_dir=cache_dir)
+    from dhoi_bench.core.trajectory import write_source_meta
+
+    write_source_meta(empty, "empty", "none")
+    with pytest.raises(ValidationError, match="no clip of 025_mug"):
+        E.make_task("relocate_mug", source=empty, cache_dir=cache_dir)
+    with pytest.raises(ValidationError, match="unknown task"):
+        E.make_task("relocate_banana")
+    with pytest.raises(DhoiError):
+        RelocateConfig(action_mode="delta")
+
+
+def test_reference_npz_and_gym_make(references, cache_dir, tmp_path):
+    path = tmp_path / "ref.npz"
+    references["relocate_cracker_box"].save(path)
+    env = gym.make(E.gym_id("relocate_cracker_box"), source=path, cache_dir=cache_dir)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (OBS_DIM,)
+    env.close()
+
+
+def test_render_rgb_array_or_clear_error(references, cache_dir):
+    env = E.RelocateEnv(references["relocate_mug"], "025_mug", cache_dir=cache_dir, render_mode="rgb_array",
+                        width=64, height=48)
+    env.reset(seed=0)
+    try:
+        img = env.render()
+    except NotAvailableError as exc:
+        assert "MUJOCO_GL" in str(exc)
+        return
+    assert img.shape == (48, 64, 3) and img.dtype == np.uint8 and img.std() > 0
+    env.close()
