@@ -21,6 +21,21 @@ def _data_synth(cfg: configs.DataSynthConfig) -> int:
     return synth(cfg)
 
 
+def _train(cfg: configs.TrainConfig) -> int:
+    from dhoi_bench.commands.train import run
+    return run(cfg)
+
+
+def _reconstruct(cfg: configs.ReconstructConfig) -> int:
+    from dhoi_bench.commands.reconstruct import run
+    return run(cfg)
+
+
+def _retarget(cfg: configs.RetargetConfig) -> int:
+    from dhoi_bench.commands.retarget import run
+    return run(cfg)
+
+
 def _hand_info(cfg: configs.HandInfoConfig) -> int:
     from dhoi_bench.commands.hand import info
     return info(cfg)
@@ -36,9 +51,9 @@ COMMANDS: list[tuple[str, str | None, type, Callable, str]] = [
     ("data", "synth", configs.DataSynthConfig, _data_synth, "generate the built-in DexYCB-format dataset"),
     ("data", "estimates", configs.DataEstimatesConfig, _not_yet("data estimates"), "write framewise estimates"),
     ("data", "features", configs.DataFeaturesConfig, _not_yet("data features"), "cache visual features"),
-    ("train", None, configs.TrainConfig, _not_yet("train"), "train the DynamicHOI refinement network"),
-    ("reconstruct", None, configs.ReconstructConfig, _not_yet("reconstruct"), "refine estimates and print metrics"),
-    ("retarget", None, configs.RetargetConfig, _not_yet("retarget"), "retarget trajectories onto the Adroit hand"),
+    ("train", None, configs.TrainConfig, _train, "train the DynamicHOI refinement network"),
+    ("reconstruct", None, configs.ReconstructConfig, _reconstruct, "refine estimates and print metrics"),
+    ("retarget", None, configs.RetargetConfig, _retarget, "retarget trajectories onto the Adroit hand"),
     ("rl", None, configs.RlConfig, _not_yet("rl"), "train a relocate policy with PPO"),
     ("sweep", None, configs.SweepConfig, _not_yet("sweep"), "run a grid of rl runs"),
     ("leaderboard", None, configs.LeaderboardConfig, _not_yet("leaderboard"), "build the leaderboard tables"),
