@@ -62,6 +62,12 @@ class DataEstimatesConfig:
 class DataFeaturesConfig:
     dataset: Path = _help("dataset root")
     encoder: Literal["default", "dinov2"] = _help("visual encoder", default="default")
+    checkpoint: Path | None = _help("encoder weights: DINOv2 ViT-S/14 state dict or torch hub dir (required for "
+                                    "dinov2); other default-encoder weights (optional)", default=None)
+    out: Path | None = _help("cache directory (DATASET/features if omitted)", default=None)
+    split: str = _help("DexYCB split (s0..s3)", default="s0")
+    subset: str = _help("subset of the split: train, val, test or all", default="all")
+    device: str = _help("torch device", default="cpu")
 
 
 @dataclass(frozen=True)
@@ -70,6 +76,40 @@ class TrainConfig:
     out: Path = _help("run directory", default=Path("runs/train"))
     device: str = _help("torch device", default="cpu")
     seed: int = _help("random seed", default=0)
+    split: str = _help("DexYCB split (s0..s3); training uses its train subset", default="s0")
+    estimator_profile: str = _help("simulated estimator profile giving the estimates y", default="dexycb")
+    max_clips: int | None = _help("use at most this many training clips (all if omitted)", default=None)
+    window: int = _help("window length T [frames]", default=32)
+    stride: int = _help("window stride [frames]", default=16)
+    batch_size: int = _help("windows per batch (per process under DDP)", default=8)
+    steps: int = _help("optimizer steps", default=2000)
+    lr: float = _help("peak AdamW learning rate", default=3e-4)
+    weight_decay: float = _help("AdamW weight decay", default=0.01)
+    warmup: int = _help("linear warm-up steps before the cosine decay", default=100)
+    grad_clip: float = _help("gradient-norm clipping threshold", default=1.0)
+    ckpt_every: int = _help("checkpoint every this many steps (and at the end)", default=200)
+    log_every: int = _help("CSV/TensorBoard log every this many steps", default=10)
+    resume: bool = _help("resume from OUT/checkpoint.pt when it exists", default=True)
+    progress: bool = _help("show a progress bar", default=True)
+    lambda_dyn: float = _help("weight lambda_d of L_dyn", default=1.0)
+    lambda_act: float = _help("weight lambda_a of L_act", default=0.1)
+    use_dyn: bool = _help("use the dynamics loss L_dyn (loss ablation)", default=True)
+    use_act: bool = _help("use the actuation loss L_act (loss ablation)", default=True)
+    geometric: bool = _help("geometric encoding in mesh space (module ablation)", default=True)
+    grounding: bool = _help("visual grounding (module ablation; needs features)", default=True)
+    interaction: bool = _help("hand-object interaction attention (module ablation)", default=True)
+    width: int = _help("token width", default=128)
+    layers: int = _help("attention layers per stage", default=2)
+    heads: int = _help("attention heads", default=4)
+    diffusion_steps: int = _help("diffusion steps N", default=4)
+    kappa: float = _help("diffusion noise magnitude kappa (state units, see core/diffusion.py)", default=0.25)
+
+    def __post_init__(self) -> None:
+        for name in ("window", "stride", "batch_size", "steps", "ckpt_every", "log_every", "width", "layers",
+                     "heads", "diffusion_steps", "lr", "grad_clip", "kappa"):
+            _positive(name, getattr(self, name))
+        if self.warmup < 0 or self.lambda_dyn < 0 or self.lambda_act < 0:
+            raise ValidationError("TrainConfig: warmup, lambda_dyn and lambda_act must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -93,10 +133,17 @@ class RetargetConfig:
 class RlConfig:
     task: str = _help("task name, e.g. relocate_mug", default="relocate_mug")
     source: str = _help("gt | input | dynamichoi | a trajectory source directory", default="gt")
-    timesteps: int = _help("PPO environment steps", default=500_000)
+    timesteps: int = _help("PPO environment steps (default: under 10 min on 2 cores, see dhoi_bench/rl.py)",
+                           default=300_000)
     seed: int = _help("random seed", default=0)
     eval_episodes: int = _help("final evaluation episodes", default=100)
     video: bool = _help("write an mp4 of evaluation episodes", default=False)
+    action_mode: Literal["residual", "absolute"] = _help("RelocateEnv action mode", default="residual")
+    out: Path = _help("root of the run directories (OUT/<task>/<source>/seed<S>-<hash>)", default=Path("runs/rl"))
+    results: Path = _help("results CSV the final row is appended to",
+                          default=Path("leaderboards/results/policy.csv"))
+    resume: bool = _help("resume from the run directory's latest checkpoint when it exists", default=True)
+    progress: bool = _help("show a progress bar", default=True)
 
     def __post_init__(self) -> None:
         _positive("timesteps", self.timesteps)
@@ -109,6 +156,19 @@ class SweepConfig:
     sources: tuple[str, ...] = _help("trajectory sources", default=("gt",))
     seeds: tuple[int, ...] = _help("seeds", default=(0,))
     ray_address: str | None = _help("Ray cluster address; local runs if omitted", default=None)
+    timesteps: int = _help("PPO environment steps per run", default=300_000)
+    eval_episodes: int = _help("final evaluation episodes per run", default=100)
+    action_mode: Literal["residual", "absolute"] = _help("RelocateEnv action mode", default="residual")
+    workers: int = _help("local worker processes (1 = sequential)", default=1)
+    out: Path = _help("root of the run directories", default=Path("runs/rl"))
+    results: Path = _help("results CSV (runs with a row there are skipped)",
+                          default=Path("leaderboards/results/policy.csv"))
+
+    def __post_init__(self) -> None:
+        for name in ("timesteps", "eval_episodes", "workers"):
+            _positive(name, getattr(self, name))
+        if not (self.tasks and self.sources and self.seeds):
+            raise ValidationError("SweepConfig: tasks, sources and seeds each need at least one value")
 
 
 @dataclass(frozen=True)

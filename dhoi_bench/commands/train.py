@@ -1,0 +1,77 @@
+"""`dhoi-bench train`: train the DynamicHOI refinement network on a DexYCB-layout dataset.
+
+Data: the train subset of `cfg.split` (GT camera-frame trajectories), estimates y from
+`SimulatedEstimator(cfg.estimator_profile)`, windows of `cfg.window` frames every `cfg.stride`. Physics losses
+(L_dyn, L_act) are built from `dhoi_bench.core.physics_loss` when enabled with a positive weight. Works under
+`torchrun --nproc_per_node K -m dhoi_bench.cli train ...` without changes (see `dhoi_bench.core.train`).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from dhoi_bench.configs import TrainConfig
+
+BUILTIN_DATA = Path(__file__).resolve().parents[2] / "data" / "synth"
+
+
+def build_pairs(cfg: TrainConfig):
+    """(pairs, clips): ClipPair per train clip (GT, estimate, object keypoints, image size)."""
+    from dhoi_bench.core.data.dexycb import DexYCB
+    from dhoi_bench.core.estimators import SimulatedEstimator
+    from dhoi_bench.core.objects import keypoints
+    from dhoi_bench.core.train import ClipPair
+
+    root = Path(cfg.dataset) if cfg.dataset is not None else BUILTIN_DATA
+    data = DexYCB(root, split=cfg.split, subset="train")
+    estimator = SimulatedEstimator(cfg.estimator_profile, seed=cfg.seed)
+    n = len(data) if cfg.max_clips is None else min(cfg.max_clips, len(data))
+    pairs, clips, kp_cache = [], [], {}
+    for i in range(n):
+        clip = data[i]
+        if clip.object_name not in kp_cache:
+            kp_cache[clip.object_name] = keypoints(clip.object_mesh())
+        pairs.append(ClipPair(clip.trajectory, estimator.estimate(clip), kp_cache[clip.object_name],
+                              (clip.width, clip.height)))
+        clips.append(clip)
+    return pairs, clips
+
+
+def build_physics(cfg: TrainConfig, pairs, clips):
+    """A PhysicsFn over `pairs` (contexts per clip, statistics fitted on the GT clips), or None when both
+    physics terms are switched off or weighted 0."""
+    use_dyn = cfg.use_dyn and cfg.lambda_dyn > 0
+    use_act = cfg.use_act and cfg.lambda_act > 0
+    if not (use_dyn or use_act):
+        return None
+    import torch
+
+    from dhoi_bench.core.mano import ManoLayer, load_mano
+    from dhoi_bench.core.objects import get_spec
+    from dhoi_bench.core.physics_loss import fit_physics_stats, make_context
+    from dhoi_bench.core.state import trajectory_to_state
+    from dhoi_bench.core.train import make_physics_fn
+
+    layers = {side: ManoLayer(load_mano(None, side)) for side in ("right", "left")}
+    contexts = [make_context(layers[p.gt.side], p.gt, c.object_mesh(), get_spec(c.object_name).mass_kg)
+                for p, c in zip(pairs, clips)]
+    states = [trajectory_to_state(p.gt, as_tensor=True, dtype=torch.float64) for p in pairs]
+    contacts = [torch.zeros(p.gt.num_frames, dtype=torch.bool) if p.gt.contact is None
+                else torch.as_tensor(p.gt.contact) for p in pairs]
+    stats = fit_physics_stats(states, contexts, contacts)
+    return make_physics_fn(contexts, stats, use_dyn=use_dyn, use_act=use_act)
+
+
+def run(cfg: TrainConfig) -> int:
+    from dhoi_bench.core.train import WindowDataset, train
+
+    pairs, clips = build_pairs(cfg)
+    dataset = WindowDataset(pairs, cfg.window, cfg.stride)
+    physics = build_physics(cfg, pairs, clips)
+    result = train(cfg, dataset, physics=physics)
+    if result["rank"] == 0:
+        last = result["history"][-1] if result["history"] else None
+        msg = f"trained to step {result['step']} on {len(pairs)} clips / {len(dataset)} windows"
+        if last:
+            msg += f"; last loss {last['loss']:.4f} (L_diff {last['l_diff']:.4f})"
+        print(f"{msg}; checkpoint {Path(cfg.out) / 'checkpoint.pt'}")
+    return 0

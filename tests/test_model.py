@@ -1,0 +1,106 @@
+"""The refinement network (core/model.py): shapes, residual form, ablation switches, sparse MANO, grounding."""
+from __future__ import annotations
+
+import pytest
+import torch
+
+from dhoi_bench.core.mano import ManoLayer, load_mano
+from dhoi_bench.core.model import (ModelConfig, RefineCond, RefinementNet, SparseMano, farthest_point_ids,
+                                   project_points)
+from dhoi_bench.core.rotations import axis_angle_to_matrix, matrix_to_rot6d
+from dhoi_bench.core.state import STATE_DIM
+
+SMALL = dict(width=32, layers=1, heads=2, hand_verts=16, feature_dim=8)
+
+
+def _inputs(B=2, T=6, seed=0, features=True):
+    g = torch.Generator().manual_seed(seed)
+    R = axis_angle_to_matrix(0.3 * torch.randn(B, T, 17, 3, generator=g))
+    y = torch.cat([matrix_to_rot6d(R[..., :16, :, :]).flatten(-2), 0.05 * torch.randn(B, T, 3, generator=g)
+                   + torch.tensor([0.0, 0.0, 0.6]), matrix_to_rot6d(R[..., 16, :, :]),
+                   0.05 * torch.randn(B, T, 3, generator=g) + torch.tensor([0.0, 0.0, 0.7])], dim=-1)
+    z = y + 0.02 * torch.randn(y.shape, generator=g)
+    K = torch.tensor([[300.0, 0, 160], [0, 300, 120], [0, 0, 1]]).expand(B, 3, 3)
+    cond = RefineCond(0.5 * torch.randn(B, 10, generator=g), 0.05 * torch.randn(B, 9, 3, generator=g),
+                      torch.tensor([False, True][:B]), K,
+                      torch.randn(B, T, 8, 6, 8, generator=g) if features else None,
+                      torch.tensor([320.0, 240.0]).expand(B, 2))
+    return z, y, torch.tensor([1, 4][:B]), cond
+
+
+def test_output_shape_and_residual_form():
+    torch.manual_seed(0)
+    net = RefinementNet(ModelConfig(**SMALL))
+    z, y, n, cond = _inputs()
+    out = net(z, y, n, cond)
+    assert out.shape == y.shape == (2, 6, STATE_DIM)
+    assert torch.equal(out, y)  # zero-initialised heads: an untrained network returns y exactly
+    for head in (net.head_h, net.head_o):
+        torch.nn.init.normal_(head[-1].weight, std=0.1)
+    out = net(z, y, n, cond)
+    assert not torch.allclose(out, y)
+    for head in (net.head_h, net.head_o):
+        torch.nn.init.zeros_(head[-1].weight)
+        torch.nn.init.zeros_(head[-1].bias)
+    assert torch.equal(net(z, y, n, cond), y)
+
+
+@pytest.mark.parametrize("switch", [{}, {"geometric": False}, {"grounding": False}, {"interaction": False},
+                                    {"geometric": False, "grounding": False, "interaction": False}])
+def test_ablation_switches_run_and_train(switch):
+    torch.manual_seed(0)
+    net = RefinementNet(ModelConfig(**SMALL, **switch))
+    for head in (net.head_h, net.head_o):
+        torch.nn.init.normal_(head[-1].weight, std=0.05)
+    z, y, n, cond = _inputs()
+    out = net(z, y, n, cond)
+    assert out.shape == y.shape and torch.isfinite(out).all()
+    out.square().mean().backward()
+    grads = {name: p.grad for name, p in net.named_parameters()}
+    assert grads["hand_enc.0.weight"] is not None and grads["hand_enc.0.weight"].abs().sum() > 0
+    if switch.get("grounding", True):
+        assert grads["phi_h.1.weight"].abs().sum() > 0  # features reach the hand tokens
+    else:
+        assert not any(k.startswith("phi_") for k in grads)
+    if not switch.get("interaction", True):
+        assert not any(k.startswith("interaction") for k in grads)
+    # without features grounding is skipped and the network still runs
+    cond.features = None
+    assert net(z, y, n, cond).shape == y.shape
+
+
+def test_sparse_mano_matches_mano_layer():
+    for side in ("right", "left"):
+        model = load_mano(None, side)
+        ids = farthest_point_ids(model.v_template, 20)
+        assert len(set(ids.tolist())) == 20
+        sparse = SparseMano(model, ids)
+        layer = ManoLayer(model)
+        g = torch.Generator().manual_seed(1)
+        R = axis_angle_to_matrix(0.5 * torch.randn(5, 16, 3, generator=g, dtype=torch.float64))
+        betas = torch.randn(5, 10, generator=g, dtype=torch.float64)
+        trans = 0.1 * torch.randn(5, 3, generator=g, dtype=torch.float64)
+        ref = layer.forward_rotmats(R, betas, trans)
+        v, j = sparse(R, betas, trans)
+        torch.testing.assert_close(v, ref.verts[:, ids], atol=1e-6, rtol=0)  # buffers are float32
+        torch.testing.assert_close(j, ref.joints, atol=1e-6, rtol=0)
+
+
+def test_projection_and_grounding_average_visible_anchors():
+    K = torch.tensor([[[100.0, 0, 50], [0, 100, 40], [0, 0, 1]]])
+    p = torch.tensor([[[[0.1, 0.2, 1.0], [0.0, 0.0, 2.0]]]])
+    uv, depth = project_points(p, K)
+    torch.testing.assert_close(uv, torch.tensor([[[[60.0, 60.0], [50.0, 40.0]]]]))
+    net = RefinementNet(ModelConfig(**SMALL))
+    # feature map = the pixel's u coordinate at full resolution: sampling at a pixel centre returns u
+    W, H = 100, 80
+    u = torch.arange(W, dtype=torch.float32).expand(H, W)
+    feats = u.expand(1, 1, 1, H, W)
+    anchors = torch.tensor([[[[0.1, 0.2, 1.0], [0.0, 0.0, 2.0], [0.0, 0.0, -1.0], [10.0, 0.0, 1.0]]]])
+    zeta = net._ground(feats, anchors, K, torch.tensor([[W, H]]))
+    torch.testing.assert_close(zeta, torch.tensor([[[55.0]]]))  # mean of 60 and 50; behind / outside ignored
+
+
+def test_parameter_count_of_default_model():
+    n = sum(p.numel() for p in RefinementNet().parameters())
+    assert 2e5 < n < 1.2e6

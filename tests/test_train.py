@@ -1,0 +1,168 @@
+"""Training loop, checkpoints/resume, DDP on gloo and windowed inference (core/train.py).
+
+Data are tiny synthetic clips built here. The estimate y is a documented stand-in for the simulated estimator:
+GT plus temporally correlated noise (a random walk smoothed over ~5 frames) plus per-frame jitter, on the
+axis-angle of every rotation and on the translations.
+"""
+from __future__ import annotations
+
+import csv
+import os
+import socket
+
+import numpy as np
+import pytest
+import torch
+import torch.multiprocessing as mp
+from scipy.ndimage import uniform_filter1d
+from scipy.spatial.transform import Rotation
+
+from dhoi_bench.configs import TrainConfig
+from dhoi_bench.core.diffusion import Diffusion, DiffusionConfig
+from dhoi_bench.core.model import ModelConfig, RefinementNet
+from dhoi_bench.core.state import state_scale, trajectory_to_state
+from dhoi_bench.core.train import (CKPT_NAME, LOG_NAME, ClipCond, ClipPair, WindowDataset, batch_cond, collate,
+                                   diffusion_loss, load_model, refine_clip, train, window_starts)
+from dhoi_bench.core.trajectory import HOITrajectory
+
+KP = np.array([[x, y, z] for x in (-0.04, 0.04) for y in (-0.04, 0.04) for z in (-0.06, 0.06)] + [[0, 0, 0]])
+
+
+def _noise(rng, T, D, corr=0.02, jitter=0.01):
+    walk = uniform_filter1d(np.cumsum(rng.normal(size=(T, D)) * corr, axis=0), 5, axis=0)
+    return walk + rng.normal(size=(T, D)) * jitter
+
+
+def make_pair(T=40, seed=0, side="right") -> ClipPair:
+    rng = np.random.default_rng(seed)
+    t = np.arange(T)[:, None] / 30.0
+    aa = 0.3 * np.sin(2 * np.pi * 0.5 * t[..., None] + rng.uniform(0, 6, size=(1, 16, 3)))  # (T, 16, 3)
+    hand_t = np.array([0.0, 0.0, 0.6]) + 0.05 * np.sin(t + rng.uniform(0, 6, size=3))
+    obj_aa = 0.5 * np.sin(t + rng.uniform(0, 6, size=3))
+    obj_t = hand_t + np.array([0.05, 0.0, 0.05])
+    gt = HOITrajectory(hand_rotmats=Rotation.from_rotvec(aa.reshape(-1, 3)).as_matrix().reshape(T, 16, 3, 3),
+                       hand_trans=hand_t, betas=rng.normal(size=10) * 0.5, side=side,
+                       obj_rotmat=Rotation.from_rotvec(obj_aa).as_matrix(), obj_trans=obj_t,
+                       object_name="025_mug", fps=30.0, frame="camera",
+                       K=np.array([[300.0, 0, 160], [0, 300, 120], [0, 0, 1]]), clip_id=f"clip{seed}")
+    est = gt.replace(
+        hand_rotmats=Rotation.from_rotvec(aa.reshape(-1, 3) + _noise(rng, T, 48).reshape(-1, 3) * 3).as_matrix()
+        .reshape(T, 16, 3, 3),
+        hand_trans=hand_t + _noise(rng, T, 3), obj_rotmat=Rotation.from_rotvec(obj_aa + _noise(rng, T, 3) * 3)
+        .as_matrix(), obj_trans=obj_t + _noise(rng, T, 3))
+    return ClipPair(gt, est, KP, (320, 240))
+
+
+def _cfg(tmp_path, **kw) -> TrainConfig:
+    base = dict(out=tmp_path, steps=30, batch_size=4, window=16, stride=8, lr=3e-3, warmup=3, ckpt_every=100,
+                log_every=1, width=32, layers=1, heads=2, progress=False, seed=0)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def _eval_loss(model, ds, diffusion):
+    batch = collate([ds[i] for i in range(len(ds))])
+    g = torch.Generator().manual_seed(123)
+    n = torch.randint(1, diffusion.N + 1, (len(ds),), generator=g)
+    z = diffusion.q_sample(batch["x0"], batch["y"], n, generator=g)
+    with torch.no_grad():
+        x = model(z, batch["y"], n, batch_cond(batch))
+    return float(diffusion_loss(x, batch["x0"], state_scale(0.1), batch["valid"])["l_diff"])
+
+
+def test_window_dataset_and_starts():
+    assert window_starts(40, 16, 8) == [0, 8, 16, 24]
+    assert window_starts(41, 16, 8) == [0, 8, 16, 24, 25]
+    assert window_starts(10, 16, 8) == [0]
+    ds = WindowDataset([make_pair(40, 0), make_pair(10, 1, side="left")], window=16, stride=8)
+    assert len(ds) == 5
+    item = ds[4]  # the short clip, edge-padded
+    assert item["x0"].shape == (16, 108) and item["valid"].sum() == 10 and bool(item["is_left"])
+    torch.testing.assert_close(item["x0"][15], item["x0"][9])
+
+
+def test_short_training_decreases_loss_and_logs(tmp_path):
+    torch.manual_seed(0)
+    pairs = [make_pair(40, s) for s in range(2)]
+    ds = WindowDataset(pairs, window=16, stride=8)
+    cfg = _cfg(tmp_path, steps=20)
+    d = Diffusion(DiffusionConfig())
+    init = _eval_loss(RefinementNet(ModelConfig(width=32, layers=1, heads=2)), ds, d)
+    res = train(cfg, ds)
+    final = _eval_loss(res["model"].eval(), ds, d)
+    assert final < 0.7 * init, (init, final)
+    assert res["step"] == 20 and (tmp_path / CKPT_NAME).is_file()
+    rows = list(csv.DictReader(open(tmp_path / LOG_NAME)))
+    assert [int(r["step"]) for r in rows] == list(range(1, 21))
+    assert float(rows[0]["lr"]) < float(rows[2]["lr"]) and float(rows[-1]["lr"]) < float(rows[5]["lr"])  # warm-up, cosine
+    # the checkpoint gives a model for inference; refine_clip handles long and short clips
+    model, diffusion = load_model(tmp_path / CKPT_NAME)
+    for T in (40, 10):
+        y = make_pair(T, 7).est
+        out = refine_clip(model, y, ClipCond(KP, None, (320, 240)), diffusion, window=16, stride=8, seed=0)
+        assert out.num_frames == T and out.clip_id == y.clip_id
+        again = refine_clip(model, y, ClipCond(KP, None, (320, 240)), diffusion, window=16, stride=8, seed=0)
+        np.testing.assert_array_equal(out.hand_trans, again.hand_trans)
+
+
+def test_refine_clip_with_identity_network_returns_y():
+    net = RefinementNet(ModelConfig(width=32, layers=1, heads=2))  # zero heads: x0_hat = y at every step
+    y = make_pair(45, 3).est
+    for sampler in ("posterior", "renoise"):
+        out = refine_clip(net, y, ClipCond(KP), Diffusion(), window=16, stride=8, sampler=sampler)
+        np.testing.assert_allclose(trajectory_to_state(out), trajectory_to_state(y), atol=1e-5)
+
+
+def test_physics_terms_enter_the_loss(tmp_path):
+    ds = WindowDataset([make_pair(20, 0)], window=16, stride=8)
+    calls = []
+
+    def physics(x_pred, x_gt, batch):
+        calls.append(batch["clip"].tolist())
+        return {"l_dyn": (x_pred - x_gt).abs().mean(), "l_act": x_pred.square().mean()}
+
+    cfg = _cfg(tmp_path, steps=2, lambda_dyn=0.5, lambda_act=0.25, use_act=False)
+    rec = train(cfg, ds, physics=physics)["history"][0]
+    assert calls and rec["loss"] == pytest.approx(rec["l_diff"] + 0.5 * rec["l_dyn"], rel=1e-6)
+
+
+def test_resume_gives_identical_next_step_losses(tmp_path):
+    pairs = [make_pair(40, s) for s in range(2)]
+    ds = WindowDataset(pairs, window=16, stride=8)
+    full = train(_cfg(tmp_path / "a", steps=6, batch_size=3), ds)["history"]  # 8 windows, 2 steps per epoch: crosses epochs
+    first = train(_cfg(tmp_path / "b", steps=6, batch_size=3), ds, stop_after=3)
+    assert first["step"] == 3 and (tmp_path / "b" / CKPT_NAME).is_file()
+    rest = train(_cfg(tmp_path / "b", steps=6, batch_size=3), ds)["history"]
+    assert [r["step"] for r in rest] == [4, 5, 6]
+    assert [r["loss"] for r in rest] == [r["loss"] for r in full[3:]]
+    assert [r["loss"] for r in first["history"]] == [r["loss"] for r in full[:3]]
+    rows = list(csv.DictReader(open(tmp_path / "b" / LOG_NAME)))
+    assert [int(r["step"]) for r in rows] == [1, 2, 3, 4, 5, 6]
+
+
+def _ddp_worker(rank, world, port, out, result_dir):
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE=str(world),
+                      LOCAL_RANK=str(rank))
+    torch.set_num_threads(1)
+    ds = WindowDataset([make_pair(40, s) for s in range(2)], window=16, stride=8)
+    res = train(_cfg(out, steps=2, batch_size=2), ds)
+    params = torch.cat([p.detach().flatten() for p in res["model"].parameters()])
+    torch.save({"history": res["history"], "params": params, "world": res["world_size"]},
+               os.path.join(result_dir, f"rank{rank}.pt"))
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_ddp_two_cpu_processes_on_gloo(tmp_path, monkeypatch):
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    monkeypatch.syspath_prepend(root)  # spawn children get our sys.path and import this module as tests.test_train
+    mp.spawn(_ddp_worker, args=(2, _free_port(), str(tmp_path / "run"), str(tmp_path)), nprocs=2, join=True)
+    r0, r1 = (torch.load(tmp_path / f"rank{r}.pt", weights_only=False) for r in (0, 1))
+    assert r0["world"] == r1["world"] == 2 and len(r0["history"]) == len(r1["history"]) == 2
+    assert r0["history"][0]["loss"] != r1["history"][0]["loss"]  # different shards / noise per rank
+    torch.testing.assert_close(r0["params"], r1["params"])  # gradients were all-reduced
+    assert (tmp_path / "run" / CKPT_NAME).is_file()
