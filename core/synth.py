@@ -292,7 +292,7 @@ def fit_grasp(poser: HandPoser, sdf: SurfaceSDF, T_world_obj: np.ndarray, extent
     yaw = rng.uniform(-np.pi, np.pi)
     if grasp_type == "top":
         # Palm down, fingers pitched down by up to ~45 degrees so that low objects are reached before the table.
-        pitch = rng.uniform(0.0, 0.8) if height < 0.06 else rng.uniform(0.0, 0.3)
+        pitch = rng.uniform(0.5, 1.3) if height < 0.03 else (rng.uniform(0.0, 0.8) if height < 0.06 else rng.uniform(0.0, 0.3))
         fwd = np.array([np.cos(yaw), np.sin(yaw), 0.0])
         u_w = np.cos(pitch) * fwd + np.sin(pitch) * np.array([0.0, 0.0, -1.0])
         n_w = -np.sin(pitch) * fwd + np.cos(pitch) * np.array([0.0, 0.0, -1.0])
@@ -414,7 +414,7 @@ def _segment_lengths(rng: np.random.Generator, cfg: SynthConfig, ending: str) ->
 
 
 def make_sequence(cfg: SynthConfig, layer_for, subject: int, index: int, object_name: str,
-                  cameras: tuple[SynthCamera, ...], max_attempts: int = 150) -> SynthSequence:
+                  cameras: tuple[SynthCamera, ...], max_attempts: int = 60) -> SynthSequence:
     """Generate one sequence deterministically from (cfg.seed, subject, index)."""
     from dhoi_bench.core.objects import get_spec, load_object
 
@@ -435,7 +435,7 @@ def make_sequence(cfg: SynthConfig, layer_for, subject: int, index: int, object_
         if grasp is not None:
             break
     if grasp is None:
-        raise ValidationError(f"no acceptable grasp found for {object_name} (subject {subject}, seq {index})")
+        raise NoGraspError(f"no acceptable grasp found for {object_name} (subject {subject}, seq {index})")
     ending = "place" if rng.random() < 0.5 else "hold"
     L = _segment_lengths(rng, cfg, ending)
 
@@ -512,6 +512,27 @@ def make_sequence(cfg: SynthConfig, layer_for, subject: int, index: int, object_
         object_pose=T_obj, contact=contact, fps=cfg.fps, cameras=cameras, grasp_type=grasp.grasp_type, ending=ending)
 
 
+class NoGraspError(ValidationError):
+    """No acceptable grasp of the object was found for this subject's hand."""
+
+
+def make_sequence_or_fallback(cfg: SynthConfig, layer_for, subject: int, index: int, object_name: str,
+                              cameras: tuple[SynthCamera, ...]) -> SynthSequence:
+    """`make_sequence`, falling back to the next catalog objects (deterministically) when no grasp is found.
+
+    Thin flat objects (scissors, gelatin box) have a low grasp success rate with some hand sizes.
+    """
+    from dhoi_bench.core.objects import OBJECT_NAMES
+
+    start = OBJECT_NAMES.index(object_name)
+    for k in range(len(OBJECT_NAMES)):
+        try:
+            return make_sequence(cfg, layer_for, subject, index, OBJECT_NAMES[(start + k) % len(OBJECT_NAMES)], cameras)
+        except NoGraspError:
+            continue
+    raise NoGraspError(f"no object could be grasped in sequence {index} of subject {subject}")
+
+
 def generate(cfg: SynthConfig, layer_for=None) -> Iterator[SynthSequence]:
     """All sequences of the dataset in (subject, index) order. `layer_for(side)` gives a ManoLayer."""
     if layer_for is None:
@@ -527,7 +548,7 @@ def generate(cfg: SynthConfig, layer_for=None) -> Iterator[SynthSequence]:
     objects = object_assignment(cfg)
     for s in range(cfg.subjects):
         for i in range(cfg.sequences):
-            yield make_sequence(cfg, layer_for, s, i, objects[(s, i)], cameras)
+            yield make_sequence_or_fallback(cfg, layer_for, s, i, objects[(s, i)], cameras)
 
 
 def sequence_to_trajectory(seq: SynthSequence) -> HOITrajectory:

@@ -2,14 +2,15 @@
 from __future__ import annotations
 
 import json
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict
 from pathlib import Path
 
 from tqdm import tqdm
 
 from dhoi_bench.configs import DataSynthConfig
-from dhoi_bench.core.synth import SynthConfig, make_camera_rig, make_sequence, object_assignment, sequence_names
+from dhoi_bench.core.synth import (SynthConfig, make_camera_rig, make_sequence_or_fallback, object_assignment,
+                                   sequence_names)
 
 _LAYERS: dict = {}
 
@@ -47,7 +48,7 @@ def _make_one(args) -> str:
     torch.set_num_threads(1)
     cfg, synth_cfg, subject, index, object_name = args
     cams = make_camera_rig(synth_cfg, np.random.default_rng([synth_cfg.seed, 7]))
-    seq = make_sequence(synth_cfg, _layer, subject, index, object_name, cams)
+    seq = make_sequence_or_fallback(synth_cfg, _layer, subject, index, object_name, cams)
     write_sequence(cfg.out, seq, _layer(seq.side), render=cfg.render,
                    config={k: str(v) for k, v in asdict(cfg).items()}, seed=cfg.seed)
     return f"{seq.subject_dir}/{seq.name}"
@@ -71,7 +72,8 @@ def synth(cfg: DataSynthConfig) -> int:
             bar.update()
     else:
         with ProcessPoolExecutor(max_workers=cfg.workers) as pool:
-            for _ in pool.map(_make_one, todo):
+            for future in as_completed([pool.submit(_make_one, job) for job in todo]):
+                future.result()
                 bar.update()
     bar.close()
     return 0
