@@ -21,6 +21,11 @@ def _data_synth(cfg: configs.DataSynthConfig) -> int:
     return synth(cfg)
 
 
+def _data_features(cfg: configs.DataFeaturesConfig) -> int:
+    from dhoi_bench.commands.features import run
+    return run(cfg)
+
+
 def _train(cfg: configs.TrainConfig) -> int:
     from dhoi_bench.commands.train import run
     return run(cfg)
@@ -50,7 +55,7 @@ def _hand_export(cfg: configs.HandExportConfig) -> int:
 COMMANDS: list[tuple[str, str | None, type, Callable, str]] = [
     ("data", "synth", configs.DataSynthConfig, _data_synth, "generate the built-in DexYCB-format dataset"),
     ("data", "estimates", configs.DataEstimatesConfig, _not_yet("data estimates"), "write framewise estimates"),
-    ("data", "features", configs.DataFeaturesConfig, _not_yet("data features"), "cache visual features"),
+    ("data", "features", configs.DataFeaturesConfig, _data_features, "cache visual features"),
     ("train", None, configs.TrainConfig, _train, "train the DynamicHOI refinement network"),
     ("reconstruct", None, configs.ReconstructConfig, _reconstruct, "refine estimates and print metrics"),
     ("retarget", None, configs.RetargetConfig, _retarget, "retarget trajectories onto the Adroit hand"),

@@ -1,0 +1,28 @@
+"""`dhoi-bench data features`: cache per-frame visual feature maps of every clip of a DexYCB-layout dataset.
+
+For each (sequence, camera) clip of `cfg.split`/`cfg.subset` it writes `<out>/<clip_id>__<encoder_id>__<hash12>.npz`
+(`features` (F, C, h, w) float16, see `dhoi_bench.core.features.cache_features`); clips already cached with the
+same encoder weights are skipped, so an interrupted run resumes. `--encoder dinov2` needs `--checkpoint` (the
+ViT-S/14 state dict or a torch hub directory holding `dinov2_vits14_pretrain.pth`).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from dhoi_bench.configs import DataFeaturesConfig
+
+
+def run(cfg: DataFeaturesConfig) -> int:
+    from tqdm import tqdm
+
+    from dhoi_bench.core.data.dexycb import DexYCB
+    from dhoi_bench.core.features import cache_features, make_encoder
+
+    ds = DexYCB(cfg.dataset, cfg.split, cfg.subset)
+    encoder = make_encoder(cfg.encoder, cfg.checkpoint, device=cfg.device)
+    out = Path(cfg.out) if cfg.out is not None else Path(cfg.dataset) / "features"
+    print(f"{len(ds)} clips of {cfg.dataset} ({cfg.split}/{cfg.subset}) -> {out} "
+          f"[{encoder.encoder_id}, C = {encoder.dim}, weights {encoder.weights_hash[:12]}]")
+    for clip in tqdm(ds, total=len(ds), desc="clips", unit="clip"):
+        cache_features(clip, encoder, out)
+    return 0
