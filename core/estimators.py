@@ -1,0 +1,743 @@
+"""Frozen estimators: the per-clip initial estimates y (hand and object trajectories) that refinement starts from.
+
+Glossary: T frames of a clip, 16 MANO joints (0 = global orientation), D noise channels, H x W image [px].
+Units: metres, radians, frames; trajectories are `HOITrajectory` (the frame of the ground truth they imitate).
+
+An `EstimatorSource` turns a clip (a DexYCB `HOIClip` or a ground-truth `HOITrajectory`) into an estimate with
+the same clip id, frame count, frame, K and fps. Backends:
+* `PrecomputedSource(dir)`: estimates already on disk as a trajectory source (e.g. real WiLoR + FoundationPose
+  outputs converted with `from_wilor_outputs` / `from_foundationpose_outputs` + `assemble_trajectory`).
+* `SimulatedEstimator(profile, seed)`: ground truth corrupted by a documented noise model (below), for data that
+  has ground truth. Named profiles `PROFILES["dexycb" | "hot3d" | "gt"]` are calibrated on the built-in test
+  split (`benchmarks/calibrate_estimators.py`, table in `leaderboards/estimator_calibration.md`).
+
+Noise model of `SimulatedEstimator` (per clip; every random draw comes from `rng([seed, crc32(clip_id), channel])`,
+so a clip's output depends on no other clip, and the draws never depend on ground truth or on T):
+* error(t) = (1 + occlusion_gain * occ(t)) * (sigma_slow * s(t) + sigma_jitter * w(t)), per channel, where s is
+  unit-variance slow noise (white noise through two cascaded causal AR(1) filters, pole exp(-1 / (tau * fps)),
+  stationary after a burn-in, so its frame-to-frame acceleration is negligible) and w is white noise (it sets
+  ACCEL). occ(t) in [0, 1] is the fraction of the hand (object) hidden by the object (hand) in frame t.
+* hand: axis-angle perturbations exp(delta_j) R_j of the 15 local joint rotations and of the global orientation;
+  per-clip betas noise; wrist position error concentrated along the camera ray through the wrist (depth error as
+  a fraction of the depth: monocular ambiguity) plus a smaller lateral error.
+* object: body-frame rotation noise whose component about the object's symmetry axis is `sym_axis_gain` times
+  larger; translation error along the camera ray plus lateral; episodes of 180 deg flips about that axis.
+* episodes (gross failures, flips, missed frames) start at frame t when u(t) < rate * (1 + event_occlusion_gain *
+  occ(t)) and last a geometric number of frames (mean `mean_frames`, at most `max_frames`); a gross failure adds a
+  constant random rotation / translation offset for its duration. Missed frames get `valid = False` and are filled
+  as pipelines do: "hold" (last valid estimate; the first valid one before it) or "interpolate" (linear / slerp).
+* Temporal support: a valid frame t depends only on the ground truth and occlusion of frames t - max_frames .. t
+  (episode starts); a filled frame on the frames of its gap and the two valid frames around it.
+Occlusion: from the segmentation (`HOIClip.seg`, 255 = hand, ycb id = object): occ = 1 - visible pixels /
+pixels of the object's silhouette rendered alone (`dhoi_bench.core.render`). When the clip has no segmentation
+(all-zero seg, e.g. `write_sequence(render=False)`, or a bare trajectory) the scene is re-rendered from the GT
+meshes instead (an approximation that ignores occluders other than the hand and the object). An explicit
+per-frame array can be passed instead.
+"""
+from __future__ import annotations
+
+import zlib
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from scipy.signal import lfilter
+from scipy.spatial.transform import Rotation, Slerp
+
+from dhoi_bench.core.errors import FormatError, MissingFileError, ShapeError, ValidationError
+from dhoi_bench.core.trajectory import HOITrajectory, TrajectorySource, load_source, write_source_meta
+
+__all__ = ["EstimatorSource", "PrecomputedSource", "SimulatedEstimator", "HandNoise", "ObjectNoise", "Episodes",
+           "EstimatorProfile", "PROFILES", "get_profile", "HandTrack", "ObjectTrack", "from_wilor_outputs",
+           "from_foundationpose_outputs", "assemble_trajectory", "iter_estimates", "write_estimates",
+           "occlusion_fractions", "symmetry_axis", "smooth_noise"]
+
+HAND_LABEL = 255  # seg value of the hand (DexYCB)
+
+
+# ------------------------------------------------------------------------------------------------ profiles
+def _check_nonneg(obj: Any) -> None:
+    for k, v in asdict(obj).items():
+        if isinstance(v, (int, float)) and not (np.isfinite(v) and v >= 0):
+            raise ValidationError(f"{type(obj).__name__}.{k}: must be a finite number >= 0, got {v!r}")
+
+
+@dataclass(frozen=True)
+class Episodes:
+    """Rare events that last a few frames: start rate per frame, mean / max duration [frames]."""
+
+    rate: float = 0.0
+    mean_frames: float = 1.0
+    max_frames: int = 1
+
+    def __post_init__(self) -> None:
+        _check_nonneg(self)
+        if self.rate > 1 or self.mean_frames < 1 or self.max_frames < 1:
+            raise ValidationError(f"Episodes: need rate in [0, 1], mean_frames >= 1, max_frames >= 1; got {self}")
+
+
+@dataclass(frozen=True)
+class HandNoise:
+    """Hand error model. Angles [rad] per axis-angle component, depth errors as a fraction of the depth."""
+
+    pose_slow: float = 0.0
+    pose_jitter: float = 0.0
+    orient_slow: float = 0.0
+    orient_jitter: float = 0.0
+    betas_std: float = 0.0
+    depth_slow: float = 0.0
+    depth_jitter: float = 0.0
+    lateral_slow_m: float = 0.0
+    lateral_jitter_m: float = 0.0
+    occlusion_gain: float = 0.0
+    gross: Episodes = Episodes()
+    gross_rot: float = 0.0        # [rad] global orientation offset during a gross failure
+    gross_pose: float = 0.0       # [rad] per-joint axis-angle std during a gross failure
+    gross_trans_m: float = 0.0    # [m] wrist offset during a gross failure
+    missed: Episodes = Episodes()
+    event_occlusion_gain: float = 0.0
+    fill: str = "hold"
+
+    def __post_init__(self) -> None:
+        _check_nonneg(self)
+        if self.fill not in ("hold", "interpolate"):
+            raise ValidationError(f"HandNoise.fill: got {self.fill!r}, expected 'hold' or 'interpolate'")
+
+
+@dataclass(frozen=True)
+class ObjectNoise:
+    """Object error model. Angles [rad] per axis-angle component (body frame)."""
+
+    rot_slow: float = 0.0
+    rot_jitter: float = 0.0
+    sym_axis_gain: float = 1.0
+    depth_slow: float = 0.0
+    depth_jitter: float = 0.0
+    lateral_slow_m: float = 0.0
+    lateral_jitter_m: float = 0.0
+    occlusion_gain: float = 0.0
+    difficulty_std: float = 0.0   # log-std of a slow multiplicative factor on all object errors (heavy tails)
+    flips: Episodes = Episodes()
+    gross: Episodes = Episodes()
+    gross_rot: float = 0.0
+    gross_trans_m: float = 0.0
+    missed: Episodes = Episodes()
+    event_occlusion_gain: float = 0.0
+    fill: str = "interpolate"
+
+    def __post_init__(self) -> None:
+        _check_nonneg(self)
+        if self.fill not in ("hold", "interpolate"):
+            raise ValidationError(f"ObjectNoise.fill: got {self.fill!r}, expected 'hold' or 'interpolate'")
+
+
+@dataclass(frozen=True)
+class EstimatorProfile:
+    """A named error profile: hand and object noise, time constant of the slow error [s]."""
+
+    name: str
+    hand: HandNoise = HandNoise()
+    obj: ObjectNoise = ObjectNoise()
+    time_constant_s: float = 0.7
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.time_constant_s) and self.time_constant_s > 0):
+            raise ValidationError(f"EstimatorProfile.time_constant_s: must be > 0 s, got {self.time_constant_s}")
+
+    @property
+    def is_identity(self) -> bool:
+        return self.hand == HandNoise() and self.obj == ObjectNoise()
+
+
+PROFILES: Mapping[str, EstimatorProfile] = {
+    # WiLoR + FoundationPose on DexYCB (third-person, static cameras).
+    "dexycb": EstimatorProfile(
+        "dexycb",
+        hand=HandNoise(pose_slow=0.082, pose_jitter=0.010, orient_slow=0.055, orient_jitter=0.004, betas_std=0.5,
+                       depth_slow=0.04, depth_jitter=0.002, lateral_slow_m=0.006, lateral_jitter_m=0.0006,
+                       occlusion_gain=0.6, gross=Episodes(0.004, 3.0, 8), gross_rot=0.6, gross_pose=0.3,
+                       gross_trans_m=0.03, missed=Episodes(0.005, 3.0, 10), event_occlusion_gain=3.0, fill="hold"),
+        obj=ObjectNoise(rot_slow=0.10, rot_jitter=0.01, sym_axis_gain=3.0, depth_slow=0.07, depth_jitter=0.003,
+                        lateral_slow_m=0.008, lateral_jitter_m=0.001, occlusion_gain=0.8,
+                        flips=Episodes(0.005, 15.0, 45), gross=Episodes(0.003, 4.0, 10), gross_rot=0.8,
+                        gross_trans_m=0.06, missed=Episodes(0.003, 3.0, 10), event_occlusion_gain=3.0),
+        time_constant_s=0.7),
+    # WiLoR + FoundationPose on HOT3D (egocentric, moving camera): larger depth and rotation errors, more jitter.
+    "hot3d": EstimatorProfile(
+        "hot3d",
+        hand=HandNoise(pose_slow=0.095, pose_jitter=0.017, orient_slow=0.14, orient_jitter=0.01, betas_std=0.8,
+                       depth_slow=0.2, depth_jitter=0.0045, lateral_slow_m=0.02, lateral_jitter_m=0.002,
+                       occlusion_gain=0.6, gross=Episodes(0.008, 3.0, 8), gross_rot=0.8, gross_pose=0.4,
+                       gross_trans_m=0.06, missed=Episodes(0.01, 4.0, 12), event_occlusion_gain=3.0, fill="hold"),
+        obj=ObjectNoise(rot_slow=0.055, rot_jitter=0.02, sym_axis_gain=4.0, depth_slow=0.13, depth_jitter=0.006,
+                        lateral_slow_m=0.02, lateral_jitter_m=0.002, occlusion_gain=0.8, difficulty_std=0.9,
+                        flips=Episodes(0.01, 20.0, 60), gross=Episodes(0.006, 5.0, 12), gross_rot=1.0,
+                        gross_trans_m=0.1, missed=Episodes(0.008, 4.0, 12), event_occlusion_gain=3.0),
+        time_constant_s=0.8),
+    "gt": EstimatorProfile("gt"),
+}
+
+
+def get_profile(name: str | EstimatorProfile) -> EstimatorProfile:
+    """A profile by name (`PROFILES`), or the profile itself."""
+    if isinstance(name, EstimatorProfile):
+        return name
+    if name not in PROFILES:
+        raise ValidationError(f"estimator profile {name!r} unknown; expected one of {sorted(PROFILES)}")
+    return PROFILES[name]
+
+
+# ------------------------------------------------------------------------------------------------ noise pieces
+def _rng(seed: int, clip_id: str, channel: int) -> np.random.Generator:
+    return np.random.default_rng([int(seed), zlib.crc32(clip_id.encode()), channel])
+
+
+def smooth_noise(rng: np.random.Generator, T: int, D: int, tau_frames: float) -> np.ndarray:
+    """(T, D) unit-variance slow noise: white noise through two cascaded causal AR(1) filters with pole
+    phi = exp(-1 / tau_frames), after a burn-in of 10 tau. Frame t depends only on draws 0..burn+t (not on T)."""
+    phi = float(np.exp(-1.0 / tau_frames))
+    burn = int(np.ceil(10 * tau_frames))
+    e = rng.standard_normal((burn + T, D))
+    x = lfilter([1.0], [1.0, -phi], e, axis=0)
+    x = lfilter([1.0], [1.0, -phi], x, axis=0)
+    # var of the cascade's output for unit white input: (1 + phi^2) / (1 - phi^2)^3
+    x *= np.sqrt((1 - phi**2) ** 3 / (1 + phi**2))
+    return x[burn:]
+
+
+def _episodes(rng: np.random.Generator, ep: Episodes, occ: np.ndarray, gain: float) -> np.ndarray:
+    """(T,) int: index of the episode start covering each frame (latest start), -1 outside episodes."""
+    T = occ.shape[0]
+    u, v = rng.random((T, 2)).T                        # one row per frame: the draws of frame t do not depend on T
+    p = 1.0 / ep.mean_frames
+    length = np.ones(T, int) if p >= 1 else np.ceil(np.log1p(-v) / np.log1p(-p)).astype(int)   # geometric
+    length = np.clip(length, 1, ep.max_frames)
+    start = u < ep.rate * (1.0 + gain * occ)
+    out = np.full(T, -1)
+    for s in np.flatnonzero(start):
+        out[s:s + length[s]] = s
+    return out
+
+
+def _ray_frames(points: np.ndarray, cam_centre: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unit ray (T, 3) from the camera centre to `points` (T, 3), its depth (T,), and two lateral units (T, 2, 3)."""
+    d = points - cam_centre
+    depth = np.linalg.norm(d, axis=-1)
+    ray = d / np.maximum(depth, 1e-9)[:, None]
+    helper = np.where(np.abs(ray[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+    a = np.cross(ray, helper)
+    a /= np.linalg.norm(a, axis=-1, keepdims=True)
+    b = np.cross(ray, a)
+    return ray, depth, np.stack([a, b], axis=1)
+
+
+def _exp(aa: np.ndarray) -> np.ndarray:
+    return Rotation.from_rotvec(aa.reshape(-1, 3)).as_matrix().reshape(aa.shape[:-1] + (3, 3))
+
+
+def _fill_gaps(valid: np.ndarray, R: np.ndarray, x: np.ndarray, mode: str) -> tuple[np.ndarray, np.ndarray]:
+    """Fill frames with valid False: R (T, J, 3, 3), x (T, K, 3); "hold" last valid, or "interpolate" slerp/lerp."""
+    T = valid.shape[0]
+    idx = np.flatnonzero(valid)
+    if idx.size == 0 or idx.size == T:
+        return R, x
+    t = np.arange(T)
+    pos = np.searchsorted(idx, t, side="right")
+    prev = idx[np.clip(pos - 1, 0, idx.size - 1)]
+    nxt = idx[np.clip(pos, 0, idx.size - 1)]
+    before = pos == 0
+    after = pos == idx.size
+    if mode == "hold":
+        src = np.where(before, idx[0], prev)
+        return R[src], x[src]
+    prev = np.where(before, nxt, prev)
+    nxt = np.where(after, prev, nxt)
+    w = np.where(nxt > prev, (t - prev) / np.maximum(nxt - prev, 1), 0.0)
+    x_out = x[prev] + w[:, None, None] * (x[nxt] - x[prev])
+    rel = np.swapaxes(R[prev], -1, -2) @ R[nxt]
+    step = Rotation.from_matrix(rel.reshape(-1, 3, 3)).as_rotvec().reshape(rel.shape[:-2] + (3,))
+    R_out = R[prev] @ _exp(w[:, None, None] * step)
+    keep = valid
+    return np.where(keep[:, None, None, None], R, R_out), np.where(keep[:, None, None], x, x_out)
+
+
+def symmetry_axis(object_name: str) -> np.ndarray:
+    """(3,) unit axis, object frame, about which the rotation error and flips concentrate: the catalog's symmetry
+    axis (z for revolution objects and boxes, y for flat flipping objects), else the longest extent's axis."""
+    from dhoi_bench.core.objects import SYM_FLIP, SYM_NONE, get_spec
+    spec = get_spec(object_name)
+    k = 1 if spec.symmetry == SYM_FLIP else 2 if spec.symmetry != SYM_NONE else int(np.argmax(spec.dims_m))
+    return np.eye(3)[k]
+
+
+# ------------------------------------------------------------------------------------------------ occlusion
+def occlusion_fractions(traj: HOITrajectory, layer, object_mesh, width: int | None = None,
+                        height: int | None = None, seg: Sequence[np.ndarray] | None = None,
+                        ycb_id: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame (hand, object) occlusion (T,), (T,) in [0, 1] of a camera-frame GT trajectory.
+
+    occ = 1 - visible pixels / silhouette pixels, the silhouette rendered with that mesh alone. Visible pixels come
+    from `seg` (T arrays (H, W): 255 hand, `ycb_id` object) or, when seg is None, from a render of both GT meshes.
+    A mesh with an empty silhouette (out of view) counts as fully occluded. layer: `ManoLayer` of `traj.side`.
+    """
+    import torch
+    from dhoi_bench.core.render import RenderMesh, render_frame
+    if traj.frame != "camera":
+        raise ValidationError("occlusion_fractions: needs a camera-frame trajectory (frame='camera', K); "
+                              "pass the occlusion arrays explicitly for world-frame clips")
+    K = traj.K
+    W = int(width) if width is not None else int(round(2 * K[0, 2]))
+    H = int(height) if height is not None else int(round(2 * K[1, 2]))
+    with torch.no_grad():
+        verts = layer.forward_rotmats(torch.as_tensor(traj.hand_rotmats), torch.as_tensor(traj.betas),
+                                      torch.as_tensor(traj.hand_trans)).verts.double().numpy()
+    faces = np.asarray(layer.faces.cpu().numpy())
+    ov, of = np.asarray(object_mesh.vertices, dtype=np.float64), np.asarray(object_mesh.faces)
+    eye = np.eye(4)
+    color = np.array([0.5, 0.5, 0.5])
+    occ = np.ones((traj.num_frames, 2))
+    for t in range(traj.num_frames):
+        hand = RenderMesh(verts[t], faces, color, 1)
+        obj = RenderMesh(ov @ traj.obj_rotmat[t].T + traj.obj_trans[t], of, color, 2)
+        if seg is None:
+            s = render_frame([hand, obj], K, eye, W, H)[1]
+            vis = (s == 1, s == 2)
+        else:
+            s = np.asarray(seg[t])
+            vis = (s == HAND_LABEL, s == ycb_id)
+        for k, mesh in enumerate((hand, obj)):
+            sil = render_frame([mesh], K, eye, W, H)[1] > 0
+            n = int(sil.sum())
+            if n:
+                occ[t, k] = 1.0 - float((vis[k] & sil).sum()) / n
+    return occ[:, 0], occ[:, 1]
+
+
+# ------------------------------------------------------------------------------------------------ estimators
+@runtime_checkable
+class EstimatorSource(Protocol):
+    """Anything that gives the initial estimate y of a clip (same clip_id, frames, frame, K, fps)."""
+
+    name: str
+
+    def estimate(self, clip: Any) -> HOITrajectory:
+        """clip: a DexYCB `HOIClip` (its GT `.trajectory` and `.seg`) or a GT `HOITrajectory` -> the estimate."""
+        ...
+
+
+def _gt_of(clip: Any) -> HOITrajectory:
+    traj = clip if isinstance(clip, HOITrajectory) else getattr(clip, "trajectory", None)
+    if not isinstance(traj, HOITrajectory):
+        raise ValidationError(f"estimator input: expected an HOIClip or HOITrajectory, got {type(clip).__name__}")
+    return traj
+
+
+def iter_estimates(source: EstimatorSource, clips: Iterable[Any]) -> Iterator[HOITrajectory]:
+    """The estimate of every clip, in order."""
+    for clip in clips:
+        yield source.estimate(clip)
+
+
+class SimulatedEstimator:
+    """Ground truth corrupted by the noise model of the module docstring.
+
+    Args:
+        profile: an `EstimatorProfile` or a name in `PROFILES`.
+        seed: combined with each clip id (crc32) into the per-clip random streams.
+        hand_layers: optional {"right": ManoLayer, "left": ManoLayer} (J0 for the wrist, occlusion renders);
+            None = the bundled hand, built on first use.
+    """
+
+    def __init__(self, profile: str | EstimatorProfile, seed: int = 0, hand_layers: Mapping[str, Any] | None = None):
+        self.profile = get_profile(profile)
+        self.seed = int(seed)
+        self.name = f"simulated_{self.profile.name}"
+        self._layers = dict(hand_layers or {})
+
+    def layer(self, side: str):
+        if side not in self._layers:
+            from dhoi_bench.core.mano import ManoLayer, load_mano
+            self._layers[side] = ManoLayer(load_mano(None, side=side)).double()
+        return self._layers[side]
+
+    def _j0(self, betas: np.ndarray, side: str) -> np.ndarray:
+        import torch
+        with torch.no_grad():
+            return self.layer(side).rest_joints(torch.as_tensor(betas, dtype=torch.float64)).numpy()[0]
+
+    # ---------------------------------------------------------------------------------------------
+    def occlusion(self, clip: Any) -> tuple[np.ndarray, np.ndarray]:
+        """(hand, object) occlusion (T,) of a clip: from its seg when it has one, else re-rendered from GT."""
+        from dhoi_bench.core.objects import load_object
+        gt = _gt_of(clip)
+        root = getattr(clip, "root", None)
+        mesh = clip.object_mesh() if hasattr(clip, "object_mesh") else load_object(gt.object_name, root)
+        seg = None
+        if hasattr(clip, "seg"):
+            frames = [clip.seg(i) for i in range(gt.num_frames)]
+            if any(np.any(s) for s in frames):
+                seg = frames
+        return occlusion_fractions(gt, self.layer(gt.side), mesh, getattr(clip, "width", None),
+                                   getattr(clip, "height", None), seg, getattr(clip, "ycb_id", None))
+
+    def estimate(self, clip: Any, hand_occlusion: np.ndarray | None = None,
+                 object_occlusion: np.ndarray | None = None) -> HOITrajectory:
+        """The estimate of one clip. Occlusions (T,) in [0, 1]; None = `occlusion(clip)` when the profile uses it."""
+        gt = _gt_of(clip)
+        if self.profile.is_identity:
+            return gt.replace(contact=None)
+        T = gt.num_frames
+        p = self.profile
+        uses_occ = any(v > 0 for v in (p.hand.occlusion_gain, p.hand.event_occlusion_gain, p.obj.occlusion_gain,
+                                       p.obj.event_occlusion_gain))
+        if uses_occ and (hand_occlusion is None or object_occlusion is None):
+            h, o = self.occlusion(clip)
+            hand_occlusion = h if hand_occlusion is None else hand_occlusion
+            object_occlusion = o if object_occlusion is None else object_occlusion
+        occ_h = self._occ("hand_occlusion", hand_occlusion, T)
+        occ_o = self._occ("object_occlusion", object_occlusion, T)
+        tau = p.time_constant_s * gt.fps
+        cam = np.zeros(3) if gt.T_world_cam is None or gt.frame == "camera" else gt.T_world_cam[:3, 3]
+        rng = lambda k: _rng(self.seed, gt.clip_id, k)  # noqa: E731
+        R_h, trans, betas, valid_h = self._hand(gt, occ_h, tau, cam, rng)
+        R_o, t_o, valid_o = self._object(gt, occ_o, tau, cam, rng)
+        return gt.replace(hand_rotmats=R_h, hand_trans=trans, betas=betas, obj_rotmat=R_o, obj_trans=t_o,
+                          contact=None, valid=valid_h & valid_o)
+
+    __call__ = estimate
+
+    @staticmethod
+    def _occ(name: str, occ: np.ndarray | None, T: int) -> np.ndarray:
+        if occ is None:
+            return np.zeros(T)
+        occ = np.asarray(occ, dtype=np.float64)
+        if occ.shape != (T,):
+            raise ShapeError(f"{name}: got shape {occ.shape}, expected ({T},)")
+        if not np.all(np.isfinite(occ)) or occ.min() < 0 or occ.max() > 1:
+            raise ValidationError(f"{name}: values must be in [0, 1], got range [{occ.min()}, {occ.max()}]")
+        return occ
+
+    def _hand(self, gt: HOITrajectory, occ: np.ndarray, tau: float, cam: np.ndarray, rng):
+        n, T = self.profile.hand, gt.num_frames
+        scale = (1.0 + n.occlusion_gain * occ)[:, None]
+        pose = n.pose_slow * smooth_noise(rng(1), T, 45, tau) + n.pose_jitter * rng(2).standard_normal((T, 45))
+        orient = n.orient_slow * smooth_noise(rng(3), T, 3, tau) + n.orient_jitter * rng(4).standard_normal((T, 3))
+        delta = np.concatenate([orient, pose], axis=1) * scale                       # (T, 48)
+        depth_e = n.depth_slow * smooth_noise(rng(5), T, 1, tau) + n.depth_jitter * rng(6).standard_normal((T, 1))
+        lat_e = (n.lateral_slow_m * smooth_noise(rng(7), T, 2, tau)
+                 + n.lateral_jitter_m * rng(8).standard_normal((T, 2)))
+        betas = gt.betas + n.betas_std * rng(9).standard_normal(10)
+        # gross failures: constant offsets per episode (drawn per possible start frame, GT-independent)
+        ep = _episodes(rng(10), n.gross, occ, n.event_occlusion_gain)
+        g = rng(11).standard_normal((T, 51))              # per frame: axis (3), pose (45), direction (3)
+        g_axis, g_pose, g_dir = g[:, :3], g[:, 3:48], g[:, 48:]
+        g_axis /= np.linalg.norm(g_axis, axis=1, keepdims=True)
+        g_dir /= np.linalg.norm(g_dir, axis=1, keepdims=True)
+        on = ep >= 0
+        s = np.where(on, ep, 0)
+        delta[on, :3] += n.gross_rot * g_axis[s[on]]
+        delta[on, 3:] += n.gross_pose * g_pose[s[on]]
+        R = _exp(delta.reshape(T, 16, 3)) @ gt.hand_rotmats
+        wrist = self._j0(gt.betas, gt.side) + gt.hand_trans
+        ray, depth, lat = _ray_frames(wrist, cam)
+        wrist = wrist + scale * (depth[:, None] * depth_e * ray + np.einsum("tk,tkc->tc", lat_e, lat))
+        wrist[on] += n.gross_trans_m * g_dir[s[on]]
+        trans = wrist - self._j0(betas, gt.side)
+        valid = _episodes(rng(12), n.missed, occ, n.event_occlusion_gain) < 0
+        R, trans = _fill_gaps(valid, R, trans[:, None], n.fill)
+        return R, trans[:, 0], betas, valid
+
+    def _object(self, gt: HOITrajectory, occ: np.ndarray, tau: float, cam: np.ndarray, rng):
+        n, T = self.profile.obj, gt.num_frames
+        scale = (1.0 + n.occlusion_gain * occ)[:, None] * np.exp(n.difficulty_std * smooth_noise(rng(31), T, 1, tau))
+        axis = symmetry_axis(gt.object_name)
+        gain = np.ones(3) + (n.sym_axis_gain - 1.0) * axis
+        delta = (n.rot_slow * smooth_noise(rng(21), T, 3, tau)
+                 + n.rot_jitter * rng(22).standard_normal((T, 3))) * gain * scale
+        depth_e = n.depth_slow * smooth_noise(rng(23), T, 1, tau) + n.depth_jitter * rng(24).standard_normal((T, 1))
+        lat_e = (n.lateral_slow_m * smooth_noise(rng(25), T, 2, tau)
+                 + n.lateral_jitter_m * rng(26).standard_normal((T, 2)))
+        ep = _episodes(rng(27), n.gross, occ, n.event_occlusion_gain)
+        g = rng(28).standard_normal((T, 6))
+        g_rot, g_dir = g[:, :3], g[:, 3:]
+        g_rot /= np.linalg.norm(g_rot, axis=1, keepdims=True)
+        g_dir /= np.linalg.norm(g_dir, axis=1, keepdims=True)
+        on = ep >= 0
+        s = np.where(on, ep, 0)
+        delta[on] += n.gross_rot * g_rot[s[on]]
+        flip = _episodes(rng(29), n.flips, occ, n.event_occlusion_gain) >= 0
+        F = np.where(flip[:, None, None], _exp(np.pi * axis[None]), np.eye(3)[None])
+        R = gt.obj_rotmat @ F @ _exp(delta)
+        ray, depth, lat = _ray_frames(gt.obj_trans, cam)
+        t = gt.obj_trans + scale * (depth[:, None] * depth_e * ray + np.einsum("tk,tkc->tc", lat_e, lat))
+        t[on] += n.gross_trans_m * g_dir[s[on]]
+        valid = _episodes(rng(30), n.missed, occ, n.event_occlusion_gain) < 0
+        R, t = _fill_gaps(valid, R[:, None], t[:, None], n.fill)
+        return R[:, 0], t[:, 0], valid
+
+
+def calibration_metrics(pairs: Iterable[tuple[HOITrajectory, HOITrajectory]], hand_layers=None,
+                        max_model_points: int = 1000) -> dict[str, float]:
+    """Hand and object metrics (`dhoi_bench.core.metrics`) of (estimate, GT) pairs, all frames of all clips pooled.
+
+    Hand joints: `ManoLayer.forward_rotmats(...).joints` (21, common order); MPJPE root-relative (wrist), PA-MPJPE,
+    ACCEL [mm/frame^2] on absolute joints (interior frames of each clip). Object: model points = the mesh vertices
+    of `objects.load_object` (at most `max_model_points`, evenly strided), ADD / ADD-S / ADD(-S) (ADD-S when the
+    catalog marks the object symmetric) AUC@0.1 m [%], 5deg5cm [%]. Frames whose GT is not valid are skipped
+    (ACCEL: interior frames whose three frames are all GT-valid).
+    """
+    import torch
+    from dhoi_bench.core import metrics as M
+    from dhoi_bench.core.mano import ManoLayer, load_mano
+    from dhoi_bench.core.objects import get_spec, load_object
+    layers = dict(hand_layers or {})
+    err, pa, acc, add, adds, add_s, five = [], [], [], [], [], [], []
+    for est, gt in pairs:
+        if est.num_frames != gt.num_frames:
+            raise ShapeError(f"{gt.clip_id}: estimate has {est.num_frames} frames, GT {gt.num_frames}")
+        if gt.side not in layers:
+            layers[gt.side] = ManoLayer(load_mano(None, side=gt.side)).double()
+        with torch.no_grad():
+            j = [layers[gt.side].forward_rotmats(torch.as_tensor(x.hand_rotmats), torch.as_tensor(x.betas),
+                                                 torch.as_tensor(x.hand_trans)).joints.double().numpy()
+                 for x in (est, gt)]
+        ok = np.ones(gt.num_frames, bool) if gt.valid is None else gt.valid
+        err.append(M.point_errors(j[0][ok], j[1][ok], 0))
+        pa.append(M.pa_point_errors(j[0][ok], j[1][ok]))
+        ok3 = ok[:-2] & ok[1:-1] & ok[2:]
+        acc.append(M.accel_error_per_frame(j[0], j[1])[ok3])
+        mesh = load_object(gt.object_name)
+        pts = np.asarray(mesh.vertices)[:: max(1, -(-len(mesh.vertices) // max_model_points))]
+        args = (est.obj_rotmat[ok], est.obj_trans[ok], gt.obj_rotmat[ok], gt.obj_trans[ok])
+        add.append(M.add_per_frame(*args, pts))
+        adds.append(M.adds_per_frame(*args, pts))
+        add_s.append(adds[-1] if get_spec(gt.object_name).symmetric else add[-1])
+        five.append(M.five_deg_five_cm_per_frame(*args))
+    cat = np.concatenate
+    return {
+        "frames": int(sum(len(e) for e in err)),
+        "mpjpe_mm": 1e3 * float(cat(err).mean()), "pa_mpjpe_mm": 1e3 * float(cat(pa).mean()),
+        "auc_j": M.pck_auc(cat(err)), "accel_mm_per_frame2": 1e3 * float(cat(acc).mean()),
+        "add_auc_10cm_pct": 100 * M.accuracy_auc(cat(add), 0.1), "adds_auc_10cm_pct": 100 * M.accuracy_auc(cat(adds), 0.1),
+        "add_s_auc_10cm_pct": 100 * M.accuracy_auc(cat(add_s), 0.1),
+        "five_deg_five_cm_pct": 100 * float(cat(five).mean()),
+    }
+
+
+# ------------------------------------------------------------------------------------------------ on disk
+class PrecomputedSource:
+    """Estimates stored as a trajectory source (`<clip_id>.npz` + `source.json`, see `core.trajectory`)."""
+
+    def __init__(self, root: str | Path) -> None:
+        self.source: TrajectorySource = load_source(root)
+        self.name = self.source.name
+        self._ids = set(self.source.clip_ids)
+
+    def estimate(self, clip: Any) -> HOITrajectory:
+        """The stored estimate of `clip` (HOIClip, HOITrajectory or a clip id), checked against its frame count."""
+        cid = clip if isinstance(clip, str) else _gt_of(clip).clip_id
+        if cid not in self._ids:
+            raise MissingFileError(f"{self.source.root}: no estimate for clip {cid!r} ({cid}.npz); the source has "
+                                   f"{len(self._ids)} clips")
+        est = self.source.load(cid)
+        if not isinstance(clip, str) and est.num_frames != _gt_of(clip).num_frames:
+            raise FormatError(f"{self.source.root / (cid + '.npz')}: {est.num_frames} frames, the clip has "
+                              f"{_gt_of(clip).num_frames}; the estimates were made for other data")
+        return est
+
+    __call__ = estimate
+
+
+def write_estimates(dataset_clips: Iterable[Any], profile: str | EstimatorProfile, out_dir: str | Path,
+                    seed: int = 0, hand_layers: Mapping[str, Any] | None = None, progress: bool = True) -> Path:
+    """Run `SimulatedEstimator(profile, seed)` on every clip and write a trajectory source to `out_dir`.
+
+    source.json: name "simulated_<profile>", method "SimulatedEstimator", config {"profile": the profile as a
+    dict, "seed": seed}. Returns out_dir.
+    """
+    from tqdm import tqdm
+    est = SimulatedEstimator(profile, seed, hand_layers)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    clips = list(dataset_clips) if not hasattr(dataset_clips, "__len__") else dataset_clips
+    for clip in tqdm(clips, desc=f"estimates ({est.profile.name})", unit="clip", disable=not progress):
+        y = est.estimate(clip)
+        y.save(out / f"{y.clip_id}.npz")
+    write_source_meta(out, est.name, "SimulatedEstimator", {"profile": asdict(est.profile), "seed": est.seed})
+    return out
+
+
+# ------------------------------------------------------------------------------------------------ converters
+@dataclass(frozen=True)
+class HandTrack:
+    """A hand estimate over T frames: rotmats (T, 16, 3, 3), trans (T, 3) [m], betas (10,), valid (T,) bool."""
+
+    hand_rotmats: np.ndarray
+    hand_trans: np.ndarray
+    betas: np.ndarray
+    valid: np.ndarray
+    side: str = "right"
+
+
+@dataclass(frozen=True)
+class ObjectTrack:
+    """An object estimate over T frames: obj_rotmat (T, 3, 3), obj_trans (T, 3) [m], valid (T,) bool."""
+
+    obj_rotmat: np.ndarray
+    obj_trans: np.ndarray
+    valid: np.ndarray
+
+
+def _per_frame(frames: Sequence[Any] | Mapping[int, Any], num_frames: int, what: str) -> list[Any]:
+    if isinstance(frames, Mapping):
+        bad = [k for k in frames if not (isinstance(k, (int, np.integer)) and 0 <= k < num_frames)]
+        if bad:
+            raise ValidationError(f"{what}: frame indices {bad[:5]} outside [0, {num_frames})")
+        return [frames.get(t) for t in range(num_frames)]
+    frames = list(frames)
+    if len(frames) != num_frames:
+        raise ShapeError(f"{what}: got {len(frames)} frames, expected num_frames = {num_frames} (use None for "
+                         "frames without a detection, or a dict {frame_index: output})")
+    return frames
+
+
+def _rotations(x: Any, n: int, name: str, t: int) -> np.ndarray:
+    """(n, 3, 3) from axis-angle (n*3,) / (n, 3) or rotation matrices (n, 3, 3) (leading 1s allowed)."""
+    a = np.asarray(x, dtype=np.float64)
+    if a.size == 9 * n:
+        R = a.reshape(n, 3, 3)
+        u, _, vt = np.linalg.svd(R)
+        if np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max() > 1e-3:
+            raise ValidationError(f"frame {t}: {name} holds {n} 3x3 matrices that are not rotations")
+        d = np.sign(np.linalg.det(u @ vt))
+        u[..., :, 2] *= d[..., None]
+        return u @ vt
+    if a.size == 3 * n:
+        return _exp(a.reshape(n, 3))
+    raise ShapeError(f"frame {t}: {name} has shape {a.shape}, expected {n} axis-angles ({3 * n} values) or "
+                     f"({n}, 3, 3) rotation matrices")
+
+
+def _fill_valid(valid: np.ndarray, R: np.ndarray, x: np.ndarray, fill: str, what: str):
+    if fill not in ("nearest", "interpolate"):
+        raise ValidationError(f"{what}: fill must be 'nearest' or 'interpolate', got {fill!r}")
+    if not valid.any():
+        raise ValidationError(f"{what}: no frame has an estimate; nothing to fill the trajectory with")
+    if fill == "nearest":
+        idx = np.flatnonzero(valid)
+        t = np.arange(valid.size)
+        pos = np.clip(np.searchsorted(idx, t), 0, idx.size - 1)
+        prev = idx[np.clip(pos - 1, 0, idx.size - 1)]
+        src = np.where(np.abs(t - prev) <= np.abs(idx[pos] - t), prev, idx[pos])
+        return R[src], x[src]
+    return _fill_gaps(valid, R, x, "interpolate")
+
+
+def from_wilor_outputs(frames: Sequence[Mapping[str, Any] | None] | Mapping[int, Mapping[str, Any]],
+                       num_frames: int, *, side: str = "right", flat_hand_mean: bool = True,
+                       mirrored: bool = False, hands_mean: np.ndarray | None = None,
+                       fill: str = "interpolate") -> HandTrack:
+    """Per-frame WiLoR (HaMeR-style) MANO outputs of one hand -> `HandTrack` in the camera frame.
+
+    Args:
+        frames: T entries (None = no detection) or {frame index: output}. Each output is a mapping with
+            `global_orient` (3,) / (1, 3) axis-angle or (1, 3, 3) / (3, 3) rotation, `hand_pose` (45,) / (15, 3)
+            axis-angle or (15, 3, 3) rotations (local, MANO order), `betas` (10,), and the camera translation
+            `pred_cam_t_full` (3,) [m] (alias `cam_t`); the MANO vertices are assumed to be
+            MANO(trans=0) + cam_t, which is the manopth/smplx translation `trans = cam_t`. Other keys (vertices,
+            keypoints, scores) are ignored.
+        num_frames: T.
+        side: the hand. mirrored: the parameters are those of the right-hand model on the flipped image
+            (WiLoR's outputs for is_right = 0): rotations are conjugated by diag(-1, 1, 1) (the MANO left hand is
+            the mirror of the right one), cam_t is kept (WiLoR's demo already un-flips it).
+        flat_hand_mean: hand_pose is relative to the flat hand (WiLoR / HaMeR's MANO config); False adds
+            `hands_mean` (45,) (default: the bundled model's) first.
+        fill: "interpolate" (lerp translations, slerp rotations, nearest at the ends) or "nearest".
+    Returns: HandTrack; betas = mean of the detected frames' betas; valid = frames with a detection.
+    """
+    items = _per_frame(frames, num_frames, "from_wilor_outputs")
+    R = np.tile(np.eye(3), (num_frames, 16, 1, 1))
+    trans = np.zeros((num_frames, 1, 3))
+    betas = []
+    valid = np.zeros(num_frames, bool)
+    if not flat_hand_mean and hands_mean is None:
+        from dhoi_bench.core.mano import load_mano
+        hands_mean = load_mano(None, side="right" if mirrored else side).hands_mean
+    M = np.diag([-1.0, 1.0, 1.0])
+    for t, out in enumerate(items):
+        if out is None:
+            continue
+        if not isinstance(out, Mapping):
+            raise FormatError(f"from_wilor_outputs: frame {t} is {type(out).__name__}, expected a mapping or None")
+        missing = [k for k in ("global_orient", "hand_pose", "betas") if k not in out]
+        tkey = "pred_cam_t_full" if "pred_cam_t_full" in out else "cam_t"
+        if missing or tkey not in out:
+            raise FormatError(f"from_wilor_outputs: frame {t} misses {missing + ([] if tkey in out else ['pred_cam_t_full'])}")
+        pose = np.asarray(out["hand_pose"], dtype=np.float64)
+        if not flat_hand_mean:
+            if pose.size != 45:
+                raise ValidationError(f"frame {t}: flat_hand_mean=False needs axis-angle hand_pose (45 values)")
+            pose = pose.reshape(45) + np.asarray(hands_mean)
+        Rt = np.concatenate([_rotations(out["global_orient"], 1, "global_orient", t),
+                             _rotations(pose, 15, "hand_pose", t)])
+        R[t] = M @ Rt @ M if mirrored else Rt
+        trans[t, 0] = np.asarray(out[tkey], dtype=np.float64).reshape(3)
+        b = np.asarray(out["betas"], dtype=np.float64).reshape(-1)
+        if b.shape != (10,):
+            raise ShapeError(f"frame {t}: betas has {b.size} values, expected 10")
+        betas.append(b)
+        valid[t] = True
+    R, trans = _fill_valid(valid, R, trans, fill, "from_wilor_outputs")
+    return HandTrack(R, trans[:, 0], np.mean(betas, axis=0), valid, side)
+
+
+def from_foundationpose_outputs(poses: Sequence[Any] | Mapping[int, Any] | np.ndarray, num_frames: int, *,
+                                fill: str = "interpolate") -> ObjectTrack:
+    """Per-frame FoundationPose object poses (4, 4) T_cam_obj [m] -> `ObjectTrack` in the camera frame.
+
+    poses: T entries (None or an all-NaN matrix = lost track) or {frame index: pose} or an array (T, 4, 4).
+    The rotation block is projected to the nearest rotation (float32 files); a block far from a rotation raises.
+    """
+    if isinstance(poses, np.ndarray) and poses.ndim == 3:
+        poses = [None if np.isnan(p).all() else p for p in poses]
+    items = _per_frame(poses, num_frames, "from_foundationpose_outputs")
+    R = np.tile(np.eye(3), (num_frames, 1, 1, 1))
+    x = np.zeros((num_frames, 1, 3))
+    valid = np.zeros(num_frames, bool)
+    for t, P in enumerate(items):
+        if P is None:
+            continue
+        P = np.asarray(P, dtype=np.float64)
+        if P.shape != (4, 4):
+            raise ShapeError(f"from_foundationpose_outputs: frame {t} pose has shape {P.shape}, expected (4, 4)")
+        if np.isnan(P).all():
+            continue
+        if not np.all(np.isfinite(P)):
+            raise ValidationError(f"from_foundationpose_outputs: frame {t} pose has non-finite entries")
+        R[t, 0] = _rotations(P[:3, :3], 1, "pose rotation", t)[0]
+        x[t, 0] = P[:3, 3]
+        valid[t] = True
+    R, x = _fill_valid(valid, R, x, fill, "from_foundationpose_outputs")
+    return ObjectTrack(R[:, 0], x[:, 0], valid)
+
+
+def assemble_trajectory(hand: HandTrack, obj: ObjectTrack, *, object_name: str, fps: float, K: np.ndarray,
+                        clip_id: str, T_world_cam: np.ndarray | None = None,
+                        gravity: np.ndarray | None = None) -> HOITrajectory:
+    """Camera-frame `HOITrajectory` from a hand and an object track (valid = both valid).
+
+    gravity (3,) [m/s^2] in the camera frame; None = R_cam_world (0, 0, -9.81) from `T_world_cam` (world z up), or
+    (0, 9.81, 0) (a level OpenCV camera, y down) without extrinsics.
+    """
+    if hand.hand_rotmats.shape[0] != obj.obj_rotmat.shape[0]:
+        raise ShapeError(f"assemble_trajectory: hand has {hand.hand_rotmats.shape[0]} frames, object "
+                         f"{obj.obj_rotmat.shape[0]}")
+    g = np.array([0.0, 9.81, 0.0]) if gravity is None else gravity
+    if gravity is None and T_world_cam is not None:
+        g = np.asarray(T_world_cam)[:3, :3].T @ np.array([0.0, 0.0, -9.81])
+    return HOITrajectory(hand_rotmats=hand.hand_rotmats, hand_trans=hand.hand_trans, betas=hand.betas,
+                         side=hand.side, obj_rotmat=obj.obj_rotmat, obj_trans=obj.obj_trans, object_name=object_name,
+                         fps=fps, frame="camera", gravity=g, K=K, T_world_cam=T_world_cam, contact=None,
+                         valid=hand.valid & obj.valid, clip_id=clip_id)
