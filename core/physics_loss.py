@@ -81,6 +81,13 @@ def clip_dynamics(x: torch.Tensor, ctx: PhysicsContext) -> dict[str, torch.Tenso
     return {"tau": tau, "wrench": w, "actuation": active_actuation(tau, J_c, f), "gate": gate}
 
 
+def geometric_contact(x: torch.Tensor, ctx: PhysicsContext, min_anchors: int = 2) -> torch.Tensor:
+    """(T,) bool ground-truth contact from geometry, for datasets without contact labels (DexYCB, HO3D):
+    at least `min_anchors` anchors within CONTACT_THRESHOLD_M of the object surface."""
+    with torch.no_grad():
+        return clip_dynamics(x, ctx)["gate"].sum(-1) >= min_anchors
+
+
 @dataclass(frozen=True)
 class PhysicsStats:
     """Training-set statistics: scales of tau (51,) and wrench (6,), and the fitted actuation prior."""
@@ -91,6 +98,7 @@ class PhysicsStats:
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
         prior_path = path.with_suffix(".prior.npz")
         self.prior.save(prior_path)
         arrays = {"tau_scale": self.tau_scale.numpy(), "w_scale": self.w_scale.numpy()}

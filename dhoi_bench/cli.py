@@ -7,18 +7,17 @@ from typing import Callable, Sequence
 
 from dhoi_bench import configs
 from dhoi_bench.cliutil import add_dataclass_args, dataclass_from_args
-from dhoi_bench.core.errors import DhoiError, NotAvailableError
-
-
-def _not_yet(feature: str) -> Callable[[object], int]:
-    def run(_cfg: object) -> int:
-        raise NotAvailableError(f"`dhoi-bench {feature}` is not yet available in this version of dhoi-bench")
-    return run
+from dhoi_bench.core.errors import DhoiError
 
 
 def _data_synth(cfg: configs.DataSynthConfig) -> int:
     from dhoi_bench.commands.data import synth
     return synth(cfg)
+
+
+def _data_estimates(cfg: configs.DataEstimatesConfig) -> int:
+    from dhoi_bench.commands.data import estimates
+    return estimates(cfg)
 
 
 def _data_features(cfg: configs.DataFeaturesConfig) -> int:
@@ -41,6 +40,21 @@ def _retarget(cfg: configs.RetargetConfig) -> int:
     return run(cfg)
 
 
+def _rl(cfg: configs.RlConfig) -> int:
+    from dhoi_bench.commands.rl import run
+    return run(cfg)
+
+
+def _sweep(cfg: configs.SweepConfig) -> int:
+    from dhoi_bench.commands.sweep import run
+    return run(cfg)
+
+
+def _leaderboard(cfg: configs.LeaderboardConfig) -> int:
+    from dhoi_bench.commands.leaderboard import run
+    return run(cfg)
+
+
 def _hand_info(cfg: configs.HandInfoConfig) -> int:
     from dhoi_bench.commands.hand import info
     return info(cfg)
@@ -54,14 +68,14 @@ def _hand_export(cfg: configs.HandExportConfig) -> int:
 # (command, subcommand or None, config class, runner, help)
 COMMANDS: list[tuple[str, str | None, type, Callable, str]] = [
     ("data", "synth", configs.DataSynthConfig, _data_synth, "generate the built-in DexYCB-format dataset"),
-    ("data", "estimates", configs.DataEstimatesConfig, _not_yet("data estimates"), "write framewise estimates"),
+    ("data", "estimates", configs.DataEstimatesConfig, _data_estimates, "write framewise estimates"),
     ("data", "features", configs.DataFeaturesConfig, _data_features, "cache visual features"),
     ("train", None, configs.TrainConfig, _train, "train the DynamicHOI refinement network"),
     ("reconstruct", None, configs.ReconstructConfig, _reconstruct, "refine estimates and print metrics"),
     ("retarget", None, configs.RetargetConfig, _retarget, "retarget trajectories onto the Adroit hand"),
-    ("rl", None, configs.RlConfig, _not_yet("rl"), "train a relocate policy with PPO"),
-    ("sweep", None, configs.SweepConfig, _not_yet("sweep"), "run a grid of rl runs"),
-    ("leaderboard", None, configs.LeaderboardConfig, _not_yet("leaderboard"), "build the leaderboard tables"),
+    ("rl", None, configs.RlConfig, _rl, "train a relocate policy with PPO"),
+    ("sweep", None, configs.SweepConfig, _sweep, "run a grid of rl runs"),
+    ("leaderboard", None, configs.LeaderboardConfig, _leaderboard, "build the leaderboard tables"),
     ("hand", "info", configs.HandInfoConfig, _hand_info, "print statistics of the hand model"),
     ("hand", "export", configs.HandExportConfig, _hand_export, "export the bundled hand as a MANO pickle"),
 ]

@@ -56,6 +56,8 @@ class DataEstimatesConfig:
     out: Path = _help("output trajectory source directory")
     profile: Literal["gt", "dexycb", "hot3d"] = _help("simulated estimator profile", default="dexycb")
     seed: int = _help("random seed", default=0)
+    split: str = _help("DexYCB split (s0..s3)", default="s0")
+    subset: Literal["train", "val", "test", "all"] = _help("which clips of the split", default="test")
 
 
 @dataclass(frozen=True)
@@ -91,8 +93,8 @@ class TrainConfig:
     log_every: int = _help("CSV/TensorBoard log every this many steps", default=10)
     resume: bool = _help("resume from OUT/checkpoint.pt when it exists", default=True)
     progress: bool = _help("show a progress bar", default=True)
-    lambda_dyn: float = _help("weight lambda_d of L_dyn", default=1.0)
-    lambda_act: float = _help("weight lambda_a of L_act", default=0.1)
+    lambda_dyn: float = _help("weight lambda_d of L_dyn (L_dyn is ~1e4 on jittery estimates, see README)", default=1e-4)
+    lambda_act: float = _help("weight lambda_a of L_act", default=1e-2)
     use_dyn: bool = _help("use the dynamics loss L_dyn (loss ablation)", default=True)
     use_act: bool = _help("use the actuation loss L_act (loss ablation)", default=True)
     geometric: bool = _help("geometric encoding in mesh space (module ablation)", default=True)
@@ -132,9 +134,9 @@ class RetargetConfig:
 @dataclass(frozen=True)
 class RlConfig:
     task: str = _help("task name, e.g. relocate_mug", default="relocate_mug")
-    source: str = _help("gt | input | dynamichoi | a trajectory source directory", default="gt")
+    source: str = _help("gt | input | smoothing | dynamichoi | a trajectory source directory", default="gt")
     timesteps: int = _help("PPO environment steps (default: under 10 min on 2 cores, see dhoi_bench/rl.py)",
-                           default=300_000)
+                           default=200_000)
     seed: int = _help("random seed", default=0)
     eval_episodes: int = _help("final evaluation episodes", default=100)
     video: bool = _help("write an mp4 of evaluation episodes", default=False)
@@ -156,7 +158,7 @@ class SweepConfig:
     sources: tuple[str, ...] = _help("trajectory sources", default=("gt",))
     seeds: tuple[int, ...] = _help("seeds", default=(0,))
     ray_address: str | None = _help("Ray cluster address; local runs if omitted", default=None)
-    timesteps: int = _help("PPO environment steps per run", default=300_000)
+    timesteps: int = _help("PPO environment steps per run", default=200_000)
     eval_episodes: int = _help("final evaluation episodes per run", default=100)
     action_mode: Literal["residual", "absolute"] = _help("RelocateEnv action mode", default="residual")
     workers: int = _help("local worker processes (1 = sequential)", default=1)

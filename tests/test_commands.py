@@ -39,3 +39,19 @@ def test_retarget_command(tmp_path):
     ref = RobotReference.load(tmp_path / "refs" / f"{traj.clip_id}.npz")
     assert ref.robot_qpos.shape == (traj.num_frames, 30) and np.isfinite(ref.robot_qpos).all()
     assert main(["retarget", "--source", str(tmp_path / "nothing"), "--out", str(tmp_path / "r2")]) == 2
+
+
+def test_data_estimates_gt_profile_reproduces_ground_truth(tiny_synth, tmp_path):
+    from dhoi_bench.core.data.dexycb import DexYCB
+    from dhoi_bench.core.trajectory import load_source
+
+    out = tmp_path / "gt"
+    assert main(["data", "estimates", "--dataset", str(tiny_synth), "--profile", "gt", "--subset", "all",
+                 "--out", str(out)]) == 0
+    source = load_source(out)
+    clips = list(DexYCB(tiny_synth, split="s0", subset="all"))
+    assert sorted(source.clip_ids) == sorted(c.clip_id for c in clips)
+    for clip in clips:
+        est = source.load(clip.clip_id)
+        np.testing.assert_allclose(est.hand_trans, clip.trajectory.hand_trans, atol=1e-9)
+        np.testing.assert_allclose(est.obj_rotmat, clip.trajectory.obj_rotmat, atol=1e-9)

@@ -77,3 +77,14 @@ def synth(cfg: DataSynthConfig) -> int:
                 bar.update()
     bar.close()
     return 0
+
+
+def estimates(cfg) -> int:
+    """`dhoi-bench data estimates`: simulated framewise estimates (or `--profile gt`) as a trajectory source."""
+    from dhoi_bench.core.data.dexycb import DexYCB
+    from dhoi_bench.core.estimators import write_estimates
+
+    clips = list(DexYCB(cfg.dataset, split=cfg.split, subset=cfg.subset))
+    write_estimates(clips, cfg.profile, cfg.out, cfg.seed)
+    print(f"wrote {len(clips)} clips ({cfg.profile} profile, seed {cfg.seed}) to {cfg.out}")
+    return 0

@@ -37,17 +37,20 @@ def build_pairs(cfg: TrainConfig):
 
 
 def build_physics(cfg: TrainConfig, pairs, clips):
-    """A PhysicsFn over `pairs` (contexts per clip, statistics fitted on the GT clips), or None when both
-    physics terms are switched off or weighted 0."""
+    """(PhysicsFn or None, pairs): the physics terms over `pairs` (contexts per clip, statistics fitted on the
+    GT clips; None when both terms are off or weighted 0), and the pairs with GT contact flags filled from
+    geometry (`physics_loss.geometric_contact`) where the dataset has none."""
     use_dyn = cfg.use_dyn and cfg.lambda_dyn > 0
     use_act = cfg.use_act and cfg.lambda_act > 0
     if not (use_dyn or use_act):
-        return None
+        return None, pairs
+    from dataclasses import replace
+
     import torch
 
     from dhoi_bench.core.mano import ManoLayer, load_mano
     from dhoi_bench.core.objects import get_spec
-    from dhoi_bench.core.physics_loss import fit_physics_stats, make_context
+    from dhoi_bench.core.physics_loss import fit_physics_stats, geometric_contact, make_context
     from dhoi_bench.core.state import trajectory_to_state
     from dhoi_bench.core.train import make_physics_fn
 
@@ -55,18 +58,20 @@ def build_physics(cfg: TrainConfig, pairs, clips):
     contexts = [make_context(layers[p.gt.side], p.gt, c.object_mesh(), get_spec(c.object_name).mass_kg)
                 for p, c in zip(pairs, clips)]
     states = [trajectory_to_state(p.gt, as_tensor=True, dtype=torch.float64) for p in pairs]
-    contacts = [torch.zeros(p.gt.num_frames, dtype=torch.bool) if p.gt.contact is None
-                else torch.as_tensor(p.gt.contact) for p in pairs]
+    contacts = [geometric_contact(x, ctx) if p.gt.contact is None else torch.as_tensor(p.gt.contact)
+                for x, ctx, p in zip(states, contexts, pairs)]
+    pairs = [replace(p, gt=p.gt.replace(contact=c.numpy())) for p, c in zip(pairs, contacts)]
     stats = fit_physics_stats(states, contexts, contacts)
-    return make_physics_fn(contexts, stats, use_dyn=use_dyn, use_act=use_act)
+    stats.save(Path(cfg.out) / "physics_stats.npz")
+    return make_physics_fn(contexts, stats, use_dyn=use_dyn, use_act=use_act), pairs
 
 
 def run(cfg: TrainConfig) -> int:
     from dhoi_bench.core.train import WindowDataset, train
 
     pairs, clips = build_pairs(cfg)
+    physics, pairs = build_physics(cfg, pairs, clips)
     dataset = WindowDataset(pairs, cfg.window, cfg.stride)
-    physics = build_physics(cfg, pairs, clips)
     result = train(cfg, dataset, physics=physics)
     if result["rank"] == 0:
         last = result["history"][-1] if result["history"] else None

@@ -1,0 +1,125 @@
+"""`dhoi-bench reconstruct`: refine framewise estimates of every test clip and print the paper's metric table.
+
+Rows: the input estimates, the Savitzky-Golay smoothing baseline (window tuned on the validation clips) and
+DynamicHOI (the shipped or a given checkpoint). Writes each row's predictions as a trajectory source under
+`--out` (`input/`, `smoothing/`, `dynamichoi/`), and the numbers as `--out/metrics.json` (and `--json`).
+Inference runs no physics: its speed is measured and reported as refined frames per second.
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+from dhoi_bench.configs import ReconstructConfig
+from dhoi_bench.core.errors import MissingFileError, NotAvailableError
+from dhoi_bench.core.trajectory import atomic_write_bytes, load_source, write_source_meta
+
+DEFAULT_ROOT = Path("data/synth")
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "core" / "assets" / "dynamichoi_default.pt"
+TABLE_COLUMNS = (("mpjpe_mm", "MPJPE [mm]"), ("pa_mpjpe_mm", "PA-MPJPE [mm]"), ("auc", "AUC"),
+                 ("accel_mm_f2", "ACCEL [mm/f^2]"), ("pa_v_mm", "PA-V [mm]"), ("f5", "F@5"), ("f15", "F@15"),
+                 ("adds_auc10", "ADD-S@0.1 [%]"), ("add_auc10", "ADD@0.1 [%]"), ("d01_pct", "0.1d [%]"),
+                 ("deg5cm5_pct", "5deg5cm [%]"), ("obj_accel_mm_f2", "Obj ACCEL [mm/f^2]"))
+
+
+def _checkpoint_path(cfg: ReconstructConfig) -> Path:
+    from importlib.resources import files
+
+    if cfg.checkpoint is not None:
+        return cfg.checkpoint
+    return Path(str(files("dhoi_bench.core") / "assets" / "dynamichoi_default.pt"))
+
+
+def _clips(cfg: ReconstructConfig, subset: str):
+    if cfg.dataset in ("ho3d", "hot3d"):
+        raise NotAvailableError(f"--dataset {cfg.dataset}: the {cfg.dataset.upper()} loader is not yet available; "
+                                "use --dataset dexycb --root DIR or the built-in data")
+    from dhoi_bench.core.data.dexycb import DexYCB
+
+    root = cfg.root or DEFAULT_ROOT
+    if not Path(root).is_dir():
+        raise MissingFileError(f"dataset root {root} not found; generate the built-in data with "
+                               "`dhoi-bench data synth` or pass --root")
+    return list(DexYCB(root, split="s0", subset=subset))
+
+
+def _estimates(cfg: ReconstructConfig, clips, desc: str):
+    if cfg.estimates is not None:
+        source = load_source(cfg.estimates)
+        missing = [c.clip_id for c in clips if c.clip_id not in set(source.clip_ids)]
+        if missing:
+            raise MissingFileError(f"{cfg.estimates}: no estimates for {len(missing)} clips, e.g. {missing[:3]}")
+        return [source.load(c.clip_id) for c in clips]
+    from dhoi_bench.core.estimators import SimulatedEstimator
+
+    est = SimulatedEstimator(cfg.estimator_profile or "dexycb", seed=0)
+    return [est.estimate(c) for c in tqdm(clips, desc=desc, unit="clip")]
+
+
+def _write_source(root: Path, name: str, method: str, trajs, config: dict) -> None:
+    root.mkdir(parents=True, exist_ok=True)
+    for t in trajs:
+        t.save(root / f"{t.clip_id}.npz")
+    write_source_meta(root, name=name, method=method, config=config)
+
+
+def format_table(rows: dict[str, dict[str, float]]) -> str:
+    """Markdown table, one row per method."""
+    head = "| method | " + " | ".join(label for _, label in TABLE_COLUMNS) + " |"
+    sep = "|---|" + "---|" * len(TABLE_COLUMNS)
+    lines = [head, sep]
+    for name, m in rows.items():
+        cells = [f"{m[k]:.3f}" if k in ("auc", "f5", "f15") else f"{m[k]:.2f}" for k, _ in TABLE_COLUMNS]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def run(cfg: ReconstructConfig) -> int:
+    from dhoi_bench.core.baselines import smooth_trajectory, tune_window
+    from dhoi_bench.core.evaluate import evaluate, object_info_from_meshes
+    from dhoi_bench.core.mano import ManoLayer, load_mano
+    from dhoi_bench.core.objects import keypoints, load_object
+    from dhoi_bench.core.train import ClipCond, load_model, refine_clip
+
+    ckpt = _checkpoint_path(cfg)
+    if not ckpt.is_file():
+        raise MissingFileError(f"checkpoint {ckpt} not found; train one with `dhoi-bench train` or pass --checkpoint")
+    layers = {s: ManoLayer(load_mano(None, side=s)).double() for s in ("right", "left")}
+    info = object_info_from_meshes(cfg.root)
+    test = _clips(cfg, "test")
+    val = _clips(cfg, "val")
+    gts = [c.trajectory for c in test]
+    inputs = _estimates(cfg, test, "estimates (test)")
+    val_inputs = _estimates(cfg, val, "estimates (val)")
+    window = tune_window(val_inputs, [c.trajectory for c in val],
+                         lambda p, g: evaluate(p, g, layers, info)["mpjpe_mm"]) if val else 11
+    smoothed = [smooth_trajectory(y, window) for y in inputs]
+
+    model, diffusion = load_model(ckpt)
+    model.eval()
+    t0, frames, refined = time.perf_counter(), 0, []
+    for clip, y in tqdm(list(zip(test, inputs)), desc="DynamicHOI", unit="clip"):
+        cond = ClipCond(keypoints=keypoints(load_object(clip.object_name, cfg.root)))
+        refined.append(refine_clip(model, y, cond, diffusion))
+        frames += y.num_frames
+    fps = frames / (time.perf_counter() - t0)
+
+    rows = {"input estimates": evaluate(inputs, gts, layers, info),
+            f"smoothing (SG, window {window})": evaluate(smoothed, gts, layers, info),
+            "DynamicHOI": evaluate(refined, gts, layers, info)}
+    out = Path(cfg.out)
+    meta = {"dataset": cfg.dataset, "root": str(cfg.root or DEFAULT_ROOT), "checkpoint": ckpt.name,
+            "estimates": str(cfg.estimates) if cfg.estimates else f"simulated:{cfg.estimator_profile or 'dexycb'}"}
+    _write_source(out / "input", "input", "framewise estimates", inputs, meta)
+    _write_source(out / "smoothing", "smoothing", "savitzky-golay", smoothed, {**meta, "window": window})
+    _write_source(out / "dynamichoi", "dynamichoi", "DynamicHOI", refined, meta)
+    result = {"rows": rows, "clips": len(test), "inference_fps": fps, "smoothing_window": window, **meta}
+    text = json.dumps(result, indent=2, sort_keys=True)
+    for path in [out / "metrics.json"] + ([cfg.json] if cfg.json else []):
+        atomic_write_bytes(Path(path), lambda f: f.write(text.encode()))
+    print(f"\n{len(test)} test clips, {frames} frames; DynamicHOI inference {fps:.0f} frames/s (features excluded)\n")
+    print(format_table(rows))
+    return 0

@@ -1,0 +1,442 @@
+"""PPO relocate policies on the `dhoi/Relocate-*` tasks, their evaluation, and the policy results table.
+
+One *run* = one (task, trajectory source, seed, action mode, budget): SB3 PPO on a `DummyVecEnv` of training-mode
+`RelocateEnv`s, then a deterministic evaluation over seeded evaluation-mode episodes giving SR@10/5/3, then one
+row appended to the results CSV (`RESULT_COLUMNS`).
+
+Trajectory sources (`SOURCE_DIRS`): `gt` = the task's built-in held-out reference (`make_task(name)` default);
+`input`, `smoothing`, `dynamichoi` = the trajectory source directories `dhoi-bench reconstruct` writes (relative to
+the working directory); anything else is taken as a trajectory source directory (or a RobotReference .npz).
+
+Hyperparameters (`PpoSettings`), starting from ViViDex's GPU settings (32 envs x 128 steps, batch 256, 5 epochs,
+lr 1e-5, gamma 0.95, lambda 0.95, clip 0.2, entropy 0.001, separate [256, 128] tanh MLPs, log-std -1.6, 60M-300M
+steps). Changed for a budget of a few hundred thousand steps on two CPU cores:
+- 8 envs x 256 steps (2,048 steps per update instead of 4,096): a DummyVecEnv of 4-8 envs with one torch thread
+  is the fastest layout measured on 2 cores (SubprocVecEnv is slower); 256 steps per env keep whole episodes
+  (~60-100 control steps) inside one rollout and give ~100 updates in 200k steps.
+- lr 3e-4 instead of 1e-5: 1e-5 is tuned for 60M+ steps; at 200k steps (~100 updates x 5 epochs x 8 minibatches)
+  it would move the policy very little (not measured here). 3e-4 is the usual PPO rate for MuJoCo budgets of
+  1e5-1e6 steps; with it the approximate KL per update is ~0.03-0.05 (clip fraction ~0.3), high but stable, and
+  relocate_mug/gt reaches SR@10 = 100 % on the periodic evaluation by 100k steps. No other rate was tried.
+- Residual actions by default (the env's default): zero action = follow the reference, which is what makes a few
+  hundred thousand steps enough (see shared/reference/relocate_tasks.md). SB3's orthogonal init with gain 0.01 on
+  the action head already puts the initial action mean at ~0, i.e. at the reference pose (ViViDex's warm start).
+- Everything else as ViViDex (batch 256, 5 epochs, gamma 0.95, lambda 0.95, clip 0.2, entropy 0.001, nets,
+  log-std -1.6).
+
+Default budget: `RlConfig.timesteps` = 200,000, so that `dhoi-bench rl --task relocate_mug` ends in under
+10 minutes on 2 cores even when another job shares them. Measured (relocate_mug, gt, residual, these settings):
+~1,000 PPO steps/s at best and 520-790 steps/s with the cores shared (load average 3-8); the 300k-step default
+first tried took 605 s in all (SR@10/5/3 = 97/94/92 % over 100 episodes; periodic SR@10 = 100 % from 100k steps
+on), i.e. over the limit under contention. 200k steps: ~230 s alone at ~880 steps/s, ~450 s at the ~450 steps/s
+each of two runs sharing the cores; plus ~10 s for the final 100-episode evaluation.
+
+Evaluation: episode i (0-based) is reset with seed `EVAL_SEED + i`, the same episodes for every run, source and
+training seed, so rows are comparable; the policy acts deterministically (the Gaussian mean). Periodic evaluations
+during training use a disjoint seed block (`PERIODIC_EVAL_SEED`) so that they never look at the scored episodes.
+
+Run directory `OUT/<task>/<source label>/seed<S>-<config hash>`: `checkpoint.zip` (written to a temporary file,
+then `os.replace`d), `state.json` (accumulated wall time), `logs/<segment>/progress.csv` (and TensorBoard event files
+when tensorboard is installed), `evaluations.csv` (periodic evaluations), `eval.mp4` with `--video`.
+"""
+from __future__ import annotations
+
+import csv
+import fcntl
+import hashlib
+import io
+import json
+import os
+import subprocess
+import time
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import numpy as np
+
+from dhoi_bench.configs import RlConfig
+from dhoi_bench.core.errors import FormatError, MissingFileError, ValidationError
+from dhoi_bench.core.trajectory import atomic_write_bytes
+
+SOURCE_DIRS: dict[str, Path | None] = {
+    "gt": None,  # the task's built-in held-out reference
+    "input": Path("runs/reconstruct/input"),
+    "smoothing": Path("runs/reconstruct/smoothing"),
+    "dynamichoi": Path("runs/reconstruct/dynamichoi"),
+}
+EVAL_SEED = 1_000_000
+PERIODIC_EVAL_SEED = 2_000_000
+VIDEO_EPISODES = 2
+RESULT_COLUMNS: tuple[str, ...] = ("task", "source", "seed", "action_mode", "timesteps", "wall_time_s", "commit",
+                                   "config_hash", "sr10", "sr5", "sr3", "eval_episodes")
+_INT_COLUMNS = ("seed", "timesteps", "eval_episodes")
+_FLOAT_COLUMNS = ("wall_time_s", "sr10", "sr5", "sr3")
+
+
+@dataclass(frozen=True)
+class PpoSettings:
+    """PPO and run-loop settings (see the module docstring for why each differs from ViViDex).
+
+    Attributes:
+        n_envs: DummyVecEnv size; n_steps: rollout steps per env and update; batch_size: minibatch size.
+        eval_every: periodic evaluation every this many env steps (0 = off), over `eval_episodes` episodes.
+        checkpoint_every: atomic checkpoint every this many env steps (and always at the end).
+        torch_threads: torch intra-op threads (1 measured fastest on 2 cores).
+    """
+
+    n_envs: int = 8
+    n_steps: int = 256
+    batch_size: int = 256
+    n_epochs: int = 5
+    learning_rate: float = 3e-4
+    gamma: float = 0.95
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.001
+    net_arch: tuple[int, ...] = (256, 128)
+    log_std_init: float = -1.6
+    eval_every: int = 50_000
+    eval_episodes: int = 10
+    checkpoint_every: int = 25_000
+    torch_threads: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("n_envs", "n_steps", "batch_size", "n_epochs", "learning_rate", "checkpoint_every",
+                     "torch_threads", "eval_episodes"):
+            if getattr(self, name) <= 0:
+                raise ValidationError(f"PpoSettings.{name}: got {getattr(self, name)}, expected a positive value")
+        if self.eval_every < 0:
+            raise ValidationError(f"PpoSettings.eval_every: got {self.eval_every}, expected >= 0 (0 = off)")
+        if self.batch_size > self.n_envs * self.n_steps:
+            raise ValidationError(f"PpoSettings.batch_size {self.batch_size} exceeds the rollout size "
+                                  f"{self.n_envs} x {self.n_steps}")
+
+
+# ------------------------------------------------------------------------------------------------ sources
+def resolve_source(source: str) -> Path | None:
+    """The reference source `make_task` gets for `source` (None = built-in); raises MissingFileError if absent."""
+    if source in SOURCE_DIRS:
+        path = SOURCE_DIRS[source]
+        if path is None:
+            return None
+        if not path.is_dir():
+            raise MissingFileError(f"--source {source}: {path} not found (relative to {Path.cwd()}); produce it with "
+                                   "`dhoi-bench reconstruct` (it writes runs/reconstruct/{input,smoothing,dynamichoi}) "
+                                   "or pass a trajectory source directory")
+        return path
+    path = Path(source)
+    if not path.exists():
+        raise MissingFileError(f"--source {source}: neither one of {', '.join(SOURCE_DIRS)} nor an existing trajectory "
+                               "source directory / RobotReference .npz")
+    return path
+
+
+def source_label(source: str) -> str:
+    """Short filesystem-safe name of a source (the known names, else the directory name)."""
+    if source in SOURCE_DIRS:
+        return source
+    name = Path(source).name or "source"
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+
+
+def make_env(task: str, source: Path | None, action_mode: str, training: bool, render: bool = False):
+    """One `RelocateEnv` of `task` (training or evaluation mode)."""
+    from dhoi_bench.envs import RelocateConfig, make_task
+
+    return make_task(task, source=source, config=RelocateConfig(action_mode=action_mode, training=training),
+                     render_mode="rgb_array" if render else None)
+
+
+# ---------------------------------------------------------------------------------------------- identity
+def config_hash(cfg: RlConfig, hp: PpoSettings = PpoSettings()) -> str:
+    """12 hex digits identifying what a run computes (task, source, seed, mode, budget, evaluation, PPO settings)."""
+    key = {"task": cfg.task, "source": cfg.source, "seed": cfg.seed, "action_mode": cfg.action_mode,
+           "timesteps": cfg.timesteps, "eval_episodes": cfg.eval_episodes, "ppo": asdict(hp)}
+    return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:12]
+
+
+def run_dir(cfg: RlConfig, hp: PpoSettings = PpoSettings()) -> Path:
+    return Path(cfg.out) / cfg.task / source_label(cfg.source) / f"seed{cfg.seed}-{config_hash(cfg, hp)}"
+
+
+def git_commit() -> str:
+    """`git rev-parse HEAD` of the checkout holding this file, or "unknown"."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
+                             text=True, timeout=10)
+        return out.stdout.strip() if out.returncode == 0 and out.stdout.strip() else "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+# -------------------------------------------------------------------------------------------- evaluation
+def evaluate_policy(
+    predict: Callable[[np.ndarray], np.ndarray], task: str, source: Path | None, action_mode: str, episodes: int,
+    seed0: int = EVAL_SEED, video: Path | None = None,
+) -> dict[str, Any]:
+    """Roll out `episodes` evaluation-mode episodes (episode i reset with seed `seed0 + i`).
+
+    Args:
+        predict: obs (146,) -> action (30,), e.g. `lambda o: model.predict(o, deterministic=True)[0]`.
+        video: write the first `VIDEO_EPISODES` episodes to this mp4 (skipped with a message when no renderer or
+            encoder is available).
+    Returns:
+        {"sr10", "sr5", "sr3": success fractions at the final step, "object_to_goal": (episodes,) [m],
+         "video": path written or None}.
+    """
+    frames: list[np.ndarray] | None = [] if video is not None else None
+    env = make_env(task, source, action_mode, training=False, render=video is not None)
+    dist = np.empty(episodes)
+    try:
+        for i in range(episodes):
+            obs, _ = env.reset(seed=seed0 + i)
+            done, info = False, {}
+            while not done:
+                obs, _, term, trunc, info = env.step(predict(obs))
+                done = term or trunc
+                if frames is not None and i < VIDEO_EPISODES:
+                    frames = _grab(env, frames)
+            dist[i] = info["object_to_goal"]
+    finally:
+        env.close()
+    written = _write_video(video, frames) if video is not None and frames else None
+    return {"sr10": float(np.mean(dist < 0.10)), "sr5": float(np.mean(dist < 0.05)),
+            "sr3": float(np.mean(dist < 0.03)), "object_to_goal": dist, "video": written}
+
+
+def _grab(env, frames: list) -> list | None:
+    from dhoi_bench.core.errors import NotAvailableError
+
+    try:
+        frames.append(env.render())
+        return frames
+    except NotAvailableError as exc:
+        print(f"--video: skipped, {exc}")
+        return None
+
+
+def _write_video(path: Path, frames: list[np.ndarray]) -> Path | None:
+    try:
+        import imageio.v2 as imageio
+
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.stem}.tmp.mp4")
+        with imageio.get_writer(tmp, fps=40, format="FFMPEG") as w:  # type: ignore[arg-type]
+            for f in frames:
+                w.append_data(f)
+        os.replace(tmp, path)
+        return path
+    except Exception as exc:  # noqa: BLE001 - no imageio, no ffmpeg backend, codec errors
+        print(f"--video: skipped, no mp4 encoder available ({exc!r}); `pip install imageio imageio-ffmpeg`")
+        return None
+
+
+# ------------------------------------------------------------------------------------------ training loop
+def _callbacks(cfg: RlConfig, hp: PpoSettings, rdir: Path, source: Path | None, wall0: float, t_start: float):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class RunLoop(BaseCallback):
+        """Progress bar, atomic checkpoints and periodic evaluations, checked after each rollout."""
+
+        def _on_training_start(self) -> None:
+            self._bar = None
+            if cfg.progress:
+                from tqdm import tqdm
+
+                self._bar = tqdm(total=cfg.timesteps, initial=min(self.num_timesteps, cfg.timesteps),
+                                 desc=f"ppo {cfg.task}/{source_label(cfg.source)}/seed{cfg.seed}", unit="step")
+            self._last_ckpt = self._last_eval = self.num_timesteps
+
+        def _on_step(self) -> bool:
+            if self._bar is not None:
+                self._bar.update(min(self.training_env.num_envs, max(0, cfg.timesteps - self._bar.n)))
+            return True
+
+        def _on_rollout_end(self) -> None:
+            n = self.num_timesteps
+            if hp.eval_every and n // hp.eval_every > self._last_eval // hp.eval_every:
+                self._last_eval = n
+                res = evaluate_policy(lambda o: self.model.predict(o, deterministic=True)[0], cfg.task, source,
+                                      cfg.action_mode, hp.eval_episodes, PERIODIC_EVAL_SEED)
+                for k in ("sr10", "sr5", "sr3"):
+                    self.logger.record(f"eval/{k}", res[k])
+                _append_csv(rdir / "evaluations.csv", ("timesteps", "sr10", "sr5", "sr3"),
+                            {"timesteps": n, **{k: res[k] for k in ("sr10", "sr5", "sr3")}})
+            if n // hp.checkpoint_every > self._last_ckpt // hp.checkpoint_every:
+                self._last_ckpt = n
+                save_checkpoint(self.model, rdir, wall0 + time.perf_counter() - t_start)
+
+        def _on_training_end(self) -> None:
+            if self._bar is not None:
+                self._bar.close()
+
+    return RunLoop()
+
+
+def save_checkpoint(model, rdir: Path, wall_time_s: float) -> Path:
+    """Save `model` to `rdir/checkpoint.zip` atomically (temporary file, then os.replace), with state.json."""
+    rdir.mkdir(parents=True, exist_ok=True)
+    tmp = rdir / f".checkpoint.{os.getpid()}.tmp.zip"
+    model.save(tmp)
+    os.replace(tmp, rdir / "checkpoint.zip")
+    state = json.dumps({"num_timesteps": int(model.num_timesteps), "wall_time_s": wall_time_s}, sort_keys=True)
+    atomic_write_bytes(rdir / "state.json", lambda f: f.write(state.encode()))
+    return rdir / "checkpoint.zip"
+
+
+def _make_model(venv, cfg: RlConfig, hp: PpoSettings, rdir: Path):
+    import torch
+    from stable_baselines3 import PPO
+
+    ckpt = rdir / "checkpoint.zip"
+    if cfg.resume and ckpt.is_file():
+        print(f"resuming from {ckpt}")
+        return PPO.load(ckpt, env=venv, device="cpu")
+    arch = list(hp.net_arch)
+    return PPO("MlpPolicy", venv, n_steps=hp.n_steps, batch_size=hp.batch_size, n_epochs=hp.n_epochs,
+               learning_rate=hp.learning_rate, gamma=hp.gamma, gae_lambda=hp.gae_lambda, clip_range=hp.clip_range,
+               ent_coef=hp.ent_coef, seed=cfg.seed, device="cpu", verbose=0,
+               policy_kwargs=dict(net_arch=dict(pi=arch, vf=arch), activation_fn=torch.nn.Tanh,
+                                  log_std_init=hp.log_std_init))
+
+
+def _logger(rdir: Path, segment: int):
+    from stable_baselines3.common.logger import configure
+
+    formats = ["csv"]
+    try:
+        import tensorboard  # noqa: F401
+
+        formats.append("tensorboard")
+    except ImportError:
+        pass
+    return configure(str(rdir / "logs" / f"from{segment:09d}"), formats)
+
+
+def train_policy(cfg: RlConfig, hp: PpoSettings = PpoSettings(), results: Path | None = None) -> dict[str, Any]:
+    """Train (or resume) one run, evaluate it, append its row to `results` (default `cfg.results`); return the row."""
+    import torch
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    torch.set_num_threads(hp.torch_threads)
+    source = resolve_source(cfg.source)
+    rdir = run_dir(cfg, hp)
+    rdir.mkdir(parents=True, exist_ok=True)
+    state_path = rdir / "state.json"
+    wall0 = json.loads(state_path.read_text())["wall_time_s"] if cfg.resume and state_path.is_file() else 0.0
+    t_start = time.perf_counter()
+    venv = DummyVecEnv([lambda: Monitor(make_env(cfg.task, source, cfg.action_mode, training=True))] * hp.n_envs)
+    model = _make_model(venv, cfg, hp, rdir)
+    remaining = cfg.timesteps - model.num_timesteps
+    if remaining > 0:
+        model.set_logger(_logger(rdir, model.num_timesteps))
+        model.learn(remaining, callback=_callbacks(cfg, hp, rdir, source, wall0, t_start),
+                    reset_num_timesteps=False)
+        save_checkpoint(model, rdir, wall0 + time.perf_counter() - t_start)
+    venv.close()
+    res = evaluate_policy(lambda o: model.predict(o, deterministic=True)[0], cfg.task, source, cfg.action_mode,
+                          cfg.eval_episodes, EVAL_SEED, rdir / "eval.mp4" if cfg.video else None)
+    row = {"task": cfg.task, "source": cfg.source, "seed": cfg.seed, "action_mode": cfg.action_mode,
+           "timesteps": cfg.timesteps, "wall_time_s": wall0 + time.perf_counter() - t_start, "commit": git_commit(),
+           "config_hash": config_hash(cfg, hp), "sr10": res["sr10"], "sr5": res["sr5"], "sr3": res["sr3"],
+           "eval_episodes": cfg.eval_episodes}
+    append_result_row(Path(results) if results is not None else Path(cfg.results), row)
+    return row
+
+
+# ------------------------------------------------------------------------------------------ results table
+@contextmanager
+def _locked(path: Path, exclusive: bool) -> Iterator[None]:
+    """Hold an fcntl lock on `path`.lock (a separate file, so readers never see a half-replaced table)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "a+") as lock:
+        fcntl.flock(lock.fileno(), fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock.fileno(), fcntl.LOCK_UN)
+
+
+def _format(value: Any, column: str) -> str:
+    if column in ("sr10", "sr5", "sr3"):
+        return f"{float(value):.4f}"
+    if column == "wall_time_s":
+        return f"{float(value):.1f}"
+    return str(value)
+
+
+def _csv_line(values: list[str]) -> str:
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerow(values)
+    return buf.getvalue()
+
+
+def _append_csv(path: Path, columns: tuple[str, ...], row: dict[str, Any]) -> None:
+    """Append one row under an exclusive lock: one write() of the whole line, then fsync."""
+    missing = [c for c in columns if c not in row]
+    if missing:
+        raise ValidationError(f"results row for {path}: missing columns {missing}")
+    header = _csv_line(list(columns))
+    line = _csv_line([_format(row[c], c) for c in columns])
+    with _locked(path, exclusive=True):
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        try:
+            size = os.fstat(fd).st_size
+            if size == 0:
+                line = header + line
+            else:
+                with open(path, "r", newline="") as f:
+                    first = f.readline()
+                if first != header:
+                    raise FormatError(f"{path}: header {first.strip()!r} differs from {header.strip()!r}; "
+                                      "write to another --results file")
+                with open(path, "rb") as f:
+                    f.seek(size - 1)
+                    if f.read(1) != b"\n":  # a writer died mid-line: start a fresh line
+                        line = "\n" + line
+            os.write(fd, line.encode())
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def append_result_row(path: Path, row: dict[str, Any]) -> None:
+    """Append one `RESULT_COLUMNS` row to the results CSV; safe under concurrent writers (processes, hosts on a
+    POSIX-locking file system)."""
+    _append_csv(Path(path), RESULT_COLUMNS, row)
+
+
+def read_results(path: Path) -> list[dict[str, Any]]:
+    """Rows of a results CSV (typed: ints, floats), in file order. Lines that do not parse are skipped with a
+    warning (only a writer killed mid-line leaves one)."""
+    path = Path(path)
+    if not path.is_file():
+        return []
+    with _locked(path, exclusive=False):
+        text = path.read_text()
+    reader = csv.reader(io.StringIO(text))
+    header = next(reader, None)
+    if header is None:
+        return []
+    if tuple(header) != RESULT_COLUMNS:
+        raise FormatError(f"{path}: header {header} is not the policy results header {list(RESULT_COLUMNS)}")
+    rows = []
+    for lineno, values in enumerate(reader, start=2):
+        if not values:
+            continue
+        try:
+            if len(values) != len(RESULT_COLUMNS):
+                raise ValueError(f"{len(values)} fields")
+            row: dict[str, Any] = dict(zip(RESULT_COLUMNS, values))
+            for c in _INT_COLUMNS:
+                row[c] = int(row[c])
+            for c in _FLOAT_COLUMNS:
+                row[c] = float(row[c])
+        except ValueError as exc:
+            print(f"warning: {path}:{lineno}: skipped a malformed results line ({exc})")
+            continue
+        rows.append(row)
+    return rows

@@ -1,0 +1,137 @@
+"""PPO runs: a tiny run writes a valid results row, evaluation is reproducible, resume continues a checkpoint,
+and the results table survives concurrent writers."""
+from __future__ import annotations
+
+import csv
+import json
+import multiprocessing as mp
+import shutil
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dhoi_bench.configs import RlConfig
+from dhoi_bench.core.errors import FormatError, MissingFileError
+from dhoi_bench.rl import (EVAL_SEED, RESULT_COLUMNS, PpoSettings, append_result_row, config_hash, evaluate_policy,
+                           read_results, resolve_source, run_dir, train_policy)
+
+TINY = PpoSettings(n_envs=2, n_steps=64, batch_size=64, n_epochs=2, eval_every=128, eval_episodes=1,
+                   checkpoint_every=128)
+
+
+def _cfg(tmp_path: Path, **kw) -> RlConfig:
+    return RlConfig(**{"task": "relocate_mug", "source": "gt", "timesteps": 256, "seed": 3, "eval_episodes": 2,
+                       "out": tmp_path / "runs", "results": tmp_path / "policy.csv", "progress": False, **kw})
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("rl")
+    cfg = _cfg(tmp)
+    return cfg, train_policy(cfg, TINY)
+
+
+def test_tiny_run_writes_a_valid_results_row(tiny_run):
+    cfg, row = tiny_run
+    rows = read_results(cfg.results)
+    assert len(rows) == 1
+    got = rows[0]
+    assert tuple(got) == RESULT_COLUMNS
+    assert (got["task"], got["source"], got["seed"], got["action_mode"], got["timesteps"], got["eval_episodes"]) == (
+        "relocate_mug", "gt", 3, "residual", 256, 2)
+    assert got["config_hash"] == config_hash(cfg, TINY) and len(got["config_hash"]) == 12
+    assert got["commit"] == "unknown" or len(got["commit"]) == 40
+    for k in ("sr10", "sr5", "sr3"):
+        assert got[k] in (0.0, 0.5, 1.0)  # 2 episodes
+    assert got["sr10"] >= got["sr5"] >= got["sr3"] and got["wall_time_s"] > 0
+    rdir = run_dir(cfg, TINY)
+    assert (rdir / "checkpoint.zip").is_file()
+    assert json.loads((rdir / "state.json").read_text())["num_timesteps"] == 256
+    assert list((rdir / "logs").glob("*/progress.csv"))
+    evals = list(csv.DictReader(open(rdir / "evaluations.csv")))
+    assert [int(e["timesteps"]) for e in evals] == [128, 256]
+
+
+def test_evaluation_reproduces_the_row_from_the_checkpoint(tiny_run):
+    from stable_baselines3 import PPO
+
+    cfg, row = tiny_run
+    model = PPO.load(run_dir(cfg, TINY) / "checkpoint.zip", device="cpu")
+    runs = [evaluate_policy(lambda o: model.predict(o, deterministic=True)[0], cfg.task, None, cfg.action_mode,
+                            cfg.eval_episodes, EVAL_SEED) for _ in range(2)]
+    np.testing.assert_array_equal(runs[0]["object_to_goal"], runs[1]["object_to_goal"])
+    assert all(r[k] == row[k] for r in runs for k in ("sr10", "sr5", "sr3"))
+
+
+def test_resume_continues_from_the_checkpoint(tiny_run, tmp_path):
+    cfg, _ = tiny_run
+    longer = replace(cfg, timesteps=384, results=tmp_path / "policy.csv")
+    dst = run_dir(longer, TINY)
+    dst.mkdir(parents=True)
+    shutil.copy(run_dir(cfg, TINY) / "checkpoint.zip", dst / "checkpoint.zip")  # as if interrupted at 256
+    train_policy(longer, TINY)
+    state = json.loads((dst / "state.json").read_text())
+    assert state["num_timesteps"] == 384
+    assert [d.name for d in (dst / "logs").iterdir()] == ["from000000256"]  # the one segment started at 256
+    assert [r["timesteps"] for r in read_results(longer.results)] == [384]
+
+
+def test_named_source_missing_is_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(MissingFileError, match="dhoi-bench reconstruct"):
+        resolve_source("dynamichoi")
+    with pytest.raises(MissingFileError, match="neither"):
+        resolve_source(str(tmp_path / "nowhere"))
+    assert resolve_source("gt") is None
+
+
+def _row(i: int, writer: int) -> dict:
+    return {"task": "relocate_mug", "source": f"dir,with \"quotes\" {writer}", "seed": i, "action_mode": "residual",
+            "timesteps": 1000 + i, "wall_time_s": 1.5 * i, "commit": "x" * 40, "config_hash": f"{writer:02d}{i:010d}",
+            "sr10": 0.5, "sr5": 0.25, "sr3": 0.125, "eval_episodes": 8}
+
+
+def _writer(path: str, writer: int, n: int) -> None:
+    for i in range(n):
+        append_result_row(Path(path), _row(i, writer))
+
+
+def test_concurrent_writers_never_corrupt_the_table(tmp_path):
+    path = tmp_path / "results" / "policy.csv"
+    n, ctx = 300, mp.get_context("fork")
+    procs = [ctx.Process(target=_writer, args=(str(path), w, n)) for w in range(2)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(60)
+        assert p.exitcode == 0
+    lines = path.read_text().splitlines()
+    assert len(lines) == 1 + 2 * n and lines[0] == ",".join(RESULT_COLUMNS)
+    rows = read_results(path)
+    assert len(rows) == 2 * n
+    for w in range(2):
+        mine = [r for r in rows if r["source"] == f"dir,with \"quotes\" {w}"]
+        assert [r["seed"] for r in mine] == list(range(n))  # each writer's rows complete and in order
+        assert all(r == {**_row(r["seed"], w), "wall_time_s": round(1.5 * r["seed"], 1)} for r in mine)
+
+
+def test_a_foreign_header_is_refused(tmp_path):
+    path = tmp_path / "policy.csv"
+    path.write_text("a,b\n1,2\n")
+    with pytest.raises(FormatError, match="header"):
+        append_result_row(path, _row(0, 0))
+
+
+def test_video_without_an_encoder_is_skipped_with_a_message(tmp_path, monkeypatch, capsys):
+    import imageio.v2
+
+    from dhoi_bench import rl
+
+    def no_encoder(*args, **kwargs):
+        raise RuntimeError("no ffmpeg")
+
+    monkeypatch.setattr(imageio.v2, "get_writer", no_encoder)
+    assert rl._write_video(tmp_path / "eval.mp4", [np.zeros((8, 8, 3), np.uint8)]) is None
+    assert "no mp4 encoder" in capsys.readouterr().out and not (tmp_path / "eval.mp4").exists()
