@@ -1,0 +1,42 @@
+"""`dhoi-bench train` + `dhoi-bench reconstruct` end to end on a tiny generated dataset."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from dhoi_bench.cli import main
+
+
+@pytest.fixture(scope="module")
+def tiny_split(tmp_path_factory):
+    """3 subjects x 5 sequences (s0: 12 train, 2 val, 1 test sequences), one 64x48 camera, not rendered."""
+    root = tmp_path_factory.mktemp("split")
+    assert main(["data", "synth", "--out", str(root), "--subjects", "3", "--sequences", "5", "--cameras", "1",
+                 "--width", "64", "--height", "48", "--no-render", "--seed", "7"]) == 0
+    return root
+
+
+def test_train_then_reconstruct(tiny_split, tmp_path):
+    from dhoi_bench.core.data.dexycb import DexYCB
+    from dhoi_bench.core.evaluate import evaluate, object_info_from_meshes
+    from dhoi_bench.core.mano import ManoLayer, load_mano
+    from dhoi_bench.core.trajectory import load_source
+
+    run = tmp_path / "train"
+    assert main(["train", "--dataset", str(tiny_split), "--out", str(run), "--max-clips", "3", "--steps", "3",
+                 "--width", "16", "--layers", "1", "--heads", "2", "--batch-size", "2", "--no-progress"]) == 0
+    out = tmp_path / "rec"
+    assert main(["reconstruct", "--root", str(tiny_split), "--checkpoint", str(run / "checkpoint.pt"),
+                 "--out", str(out), "--json", str(tmp_path / "m.json")]) == 0
+    result = json.loads((tmp_path / "m.json").read_text())
+    assert set(result["rows"]) >= {"input estimates", "DynamicHOI"} and result["inference_fps"] > 0
+    gts = [c.trajectory for c in DexYCB(tiny_split, split="s0", subset="test")]
+    for name in ("input", "smoothing", "dynamichoi"):
+        src = load_source(out / name)
+        assert sorted(src.clip_ids) == sorted(g.clip_id for g in gts)
+    layers = {s: ManoLayer(load_mano(None, side=s)).double() for s in ("right", "left")}
+    inputs = load_source(out / "input")
+    direct = evaluate([inputs.load(g.clip_id) for g in gts], gts, layers, object_info_from_meshes(tiny_split))
+    for key, value in direct.items():
+        assert result["rows"]["input estimates"][key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
