@@ -81,6 +81,7 @@ class TrainConfig:
     split: str = _help("DexYCB split (s0..s3); training uses its train subset", default="s0")
     estimator_profile: str = _help("simulated estimator profile giving the estimates y", default="dexycb")
     max_clips: int | None = _help("use at most this many training clips (all if omitted)", default=None)
+    estimate_seeds: int = _help("independent simulated estimates per training clip (augmentation)", default=4)
     window: int = _help("window length T [frames]", default=32)
     stride: int = _help("window stride [frames]", default=16)
     batch_size: int = _help("windows per batch (per process under DDP)", default=8)
@@ -97,6 +98,9 @@ class TrainConfig:
     lambda_act: float = _help("weight lambda_a of L_act", default=1e-2)
     use_dyn: bool = _help("use the dynamics loss L_dyn (loss ablation)", default=True)
     use_act: bool = _help("use the actuation loss L_act (loss ablation)", default=True)
+    prior: Literal["student_t", "student_t_fixed_nu", "gaussian", "laplace", "cauchy"] = _help(
+        "actuation prior family (distribution ablation)", default="student_t")
+    prior_nu: float = _help("nu of the student_t_fixed_nu prior", default=4.0)
     geometric: bool = _help("geometric encoding in mesh space (module ablation)", default=True)
     grounding: bool = _help("visual grounding (module ablation; needs features)", default=True)
     interaction: bool = _help("hand-object interaction attention (module ablation)", default=True)

@@ -273,3 +273,29 @@ def test_hoi_trajectory_glue(model, side):
     tip_err = np.linalg.norm(ref.robot_keypoints[:, 1:] - tg.positions[:, :5], axis=-1)
     print(f"{side}: scale {ref.scale:.3f}, median tip error {np.median(tip_err) * 1e3:.1f} mm, pregrasp {ref.pregrasp_step}")
     assert np.median(tip_err) < 0.02, f"median tip error {np.median(tip_err) * 1e3:.1f} mm"
+
+
+@pytest.mark.parametrize("obj,subject,index", [("025_mug", 3, 4), ("004_sugar_box", 4, 9),
+                                               ("005_tomato_soup_can", 2, 14), ("025_mug", 2, 2)])
+def test_builtin_ground_truth_clips_fingertip_error(model, obj, subject, index):
+    """Built-in GT clips (the last one is a left hand): median scaled fingertip error under 10 mm."""
+    import torch
+
+    from dhoi_bench.core import mano
+    from dhoi_bench.core.objects import load_object
+    from dhoi_bench.core.synth import SynthConfig, make_camera_rig, make_sequence, sequence_to_trajectory
+
+    cfg = SynthConfig()
+    layers = {s: mano.ManoLayer(mano.load_mano(side=s)).double() for s in ("right", "left")}
+    cams = make_camera_rig(cfg, np.random.default_rng(0))
+    traj = sequence_to_trajectory(make_sequence(cfg, layers.__getitem__, subject, index, obj, cams))
+    ref = R.retarget_hoi_trajectory(traj, load_object(obj), source="gt")
+    T = traj.num_frames
+    kp = layers[traj.side].forward_rotmats(torch.as_tensor(traj.hand_rotmats), torch.as_tensor(traj.betas).expand(T, 10),
+                                           torch.as_tensor(traj.hand_trans)).joints.numpy()
+    corr = M.Correspondence()
+    tg = M.ik_targets(M.TableTransform(ref.table_from_clip, ref.object_mirrored).points(kp),
+                      M.RobotHandGeometry.from_model(model, corr), corr, ref.scale)
+    tip_err = np.linalg.norm(ref.robot_keypoints[:, 1:] - tg.positions[:, :5], axis=-1)
+    print(f"{obj} ({traj.side}): median fingertip error {np.median(tip_err) * 1e3:.1f} mm")
+    assert np.median(tip_err) < 0.010, f"median fingertip error {np.median(tip_err) * 1e3:.1f} mm"

@@ -60,8 +60,21 @@ __all__ = ["write_sequence", "npz_bytes", "HAND_LABEL", "WRITER_FORMAT", "subjec
 
 WRITER_FORMAT = 1  # bump when the files written change
 HAND_LABEL = 255
-_HAND_COLOR = (0.86, 0.66, 0.54)
-_OBJECT_COLOR = (0.35, 0.55, 0.80)
+# Skin tones (linear RGB albedo), one per subject in turn, from light to dark.
+SKIN_TONES = ((0.93, 0.76, 0.65), (0.86, 0.66, 0.54), (0.78, 0.57, 0.44), (0.66, 0.46, 0.34),
+              (0.53, 0.36, 0.26), (0.40, 0.27, 0.19), (0.30, 0.20, 0.14))
+
+
+def skin_color(subject: int) -> np.ndarray:
+    """(3,) albedo of a subject's hand: the subjects cycle through `SKIN_TONES`."""
+    return np.array(SKIN_TONES[int(subject) % len(SKIN_TONES)])
+
+
+def object_color(ycb_id: int) -> np.ndarray:
+    """(3,) albedo of an object: hues spread around the colour wheel by DexYCB id, never skin-like."""
+    import colorsys
+
+    return np.array(colorsys.hsv_to_rgb((0.47 + 0.61803 * int(ycb_id)) % 1.0 * 0.8 + 0.15, 0.65, 0.8))
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
 
@@ -293,8 +306,8 @@ def write_sequence(root: str | os.PathLike, seq, hand_model, render: bool = True
         H, W = int(c.height), int(c.width)
         for f in range(F):
             if render:
-                meshes = [RenderMesh(verts_w[f], faces, np.array(_HAND_COLOR), HAND_LABEL),
-                          RenderMesh(obj_v @ T_wo[f, :3, :3].T + T_wo[f, :3, 3], obj_f, np.array(_OBJECT_COLOR),
+                meshes = [RenderMesh(verts_w[f], faces, skin_color(seq.subject), HAND_LABEL),
+                          RenderMesh(obj_v @ T_wo[f, :3, :3].T + T_wo[f, :3, 3], obj_f, object_color(seq.ycb_id),
                                      int(seq.ycb_id))]
                 rgb, seg, depth = render_frame(meshes, K, T_wc, W, H)
                 _write_via_tmp(cam_dir / f"color_{f:06d}.jpg", lambda p: save_jpeg(p, rgb, quality=jpeg_quality))

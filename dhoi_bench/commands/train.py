@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from tqdm import tqdm
+
 from dhoi_bench.configs import TrainConfig
 
 BUILTIN_DATA = Path(__file__).resolve().parents[2] / "data" / "synth"
@@ -23,16 +25,19 @@ def build_pairs(cfg: TrainConfig):
 
     root = Path(cfg.dataset) if cfg.dataset is not None else BUILTIN_DATA
     data = DexYCB(root, split=cfg.split, subset="train")
-    estimator = SimulatedEstimator(cfg.estimator_profile, seed=cfg.seed)
+    # Several independent estimate realisations per clip: one fixed noise draw per clip is memorised.
+    estimators = [SimulatedEstimator(cfg.estimator_profile, seed=cfg.seed + 1000 * k) for k in range(cfg.estimate_seeds)]
     n = len(data) if cfg.max_clips is None else min(cfg.max_clips, len(data))
     pairs, clips, kp_cache = [], [], {}
-    for i in range(n):
+    for i in tqdm(range(n), desc="estimates", unit="clip", disable=not cfg.progress):
         clip = data[i]
         if clip.object_name not in kp_cache:
             kp_cache[clip.object_name] = keypoints(clip.object_mesh())
-        pairs.append(ClipPair(clip.trajectory, estimator.estimate(clip), kp_cache[clip.object_name],
-                              (clip.width, clip.height)))
-        clips.append(clip)
+        hand_occ, obj_occ = estimators[0].occlusion(clip)
+        for est in estimators:
+            pairs.append(ClipPair(clip.trajectory, est.estimate(clip, hand_occlusion=hand_occ, object_occlusion=obj_occ),
+                                  kp_cache[clip.object_name], (clip.width, clip.height)))
+            clips.append(clip)
     return pairs, clips
 
 
@@ -51,17 +56,21 @@ def build_physics(cfg: TrainConfig, pairs, clips):
     from dhoi_bench.core.mano import ManoLayer, load_mano
     from dhoi_bench.core.objects import get_spec
     from dhoi_bench.core.physics_loss import fit_physics_stats, geometric_contact, make_context
+    from dhoi_bench.core.prior import PriorConfig
     from dhoi_bench.core.state import trajectory_to_state
     from dhoi_bench.core.train import make_physics_fn
 
     layers = {side: ManoLayer(load_mano(None, side)) for side in ("right", "left")}
-    contexts = [make_context(layers[p.gt.side], p.gt, c.object_mesh(), get_spec(c.object_name).mass_kg)
-                for p, c in zip(pairs, clips)]
+    by_clip: dict = {}
+    for p, c in zip(pairs, clips):
+        if c.clip_id not in by_clip:
+            by_clip[c.clip_id] = make_context(layers[p.gt.side], p.gt, c.object_mesh(), get_spec(c.object_name).mass_kg)
+    contexts = [by_clip[c.clip_id] for c in clips]
     states = [trajectory_to_state(p.gt, as_tensor=True, dtype=torch.float64) for p in pairs]
     contacts = [geometric_contact(x, ctx) if p.gt.contact is None else torch.as_tensor(p.gt.contact)
                 for x, ctx, p in zip(states, contexts, pairs)]
     pairs = [replace(p, gt=p.gt.replace(contact=c.numpy())) for p, c in zip(pairs, contacts)]
-    stats = fit_physics_stats(states, contexts, contacts)
+    stats = fit_physics_stats(states, contexts, contacts, PriorConfig(family=cfg.prior, nu=cfg.prior_nu))
     stats.save(Path(cfg.out) / "physics_stats.npz")
     return make_physics_fn(contexts, stats, use_dyn=use_dyn, use_act=use_act), pairs
 
