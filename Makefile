@@ -17,7 +17,8 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/dhoi-bench hand info
+	$(VENV)/bin/dhoi-bench data synth
+	$(VENV)/bin/dhoi-bench reconstruct
 
 test: $(STAMP)
 	OMP_NUM_THREADS=2 $(PY) -m pytest -q
