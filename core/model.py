@@ -23,9 +23,16 @@ Pipeline (each stage can be switched off in `ModelConfig` for the module ablatio
    temporal encoding go through `layers` self-attention layers and are split back into T hand and T object tokens.
 4. Heads: MLPs g_h (W -> 99) and g_o (W -> 9) regress residuals; x0_hat = y + [g_h, g_o]. The last linear layer of
    each head is zero-initialised, so an untrained network returns y exactly.
+5. Temporal output filter (`smooth_window` > 0, our addition): x0_hat = S (y + [g_h, g_o]) with S the fixed (T, T)
+   Savitzky-Golay operator (`savgol_matrix`, order 2) over the window's frames, i.e. the residual
+   x0_hat - y = S (y + g) - y. Framewise estimates carry white jitter that a free per-frame residual must cancel
+   exactly, which an imperfect network does not (its own per-frame errors add jitter: measured on the built-in
+   test split, ACCEL rose above the input's); with S the output is smooth by construction and the network learns
+   the low-frequency corrections. An untrained network then returns S y, the smoothing baseline.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -59,6 +66,7 @@ class ModelConfig:
     dropout: float = 0.0
     point_scale: float = 5.0
     offset_scale: float = 10.0
+    smooth_window: int = 0
 
     def __post_init__(self) -> None:
         for name in ("width", "layers", "heads", "ff_mult", "hand_verts", "num_keypoints", "feature_dim"):
@@ -66,6 +74,8 @@ class ModelConfig:
                 raise ValidationError(f"ModelConfig.{name}: got {getattr(self, name)}, expected >= 1")
         if self.width % self.heads:
             raise ValidationError(f"ModelConfig: width {self.width} is not divisible by heads {self.heads}")
+        if self.smooth_window < 0 or (self.smooth_window and self.smooth_window % 2 == 0):
+            raise ValidationError(f"ModelConfig.smooth_window: got {self.smooth_window}, expected 0 (off) or odd > 0")
         if not 0.0 <= self.dropout < 1.0:
             raise ValidationError(f"ModelConfig.dropout: got {self.dropout}, expected in [0, 1)")
 
@@ -165,6 +175,18 @@ class SparseMano(nn.Module):
         joints16 = ps + trans[:, None]
         joints = torch.cat([joints16, verts[:, self.num_sel:]], dim=1)[:, self.keypoint_order]
         return verts[:, :self.num_sel], joints
+
+
+@functools.lru_cache(maxsize=32)
+def savgol_matrix(T: int, window: int, order: int = 2) -> torch.Tensor:
+    """(T, T) float64 matrix S with S @ x = scipy `savgol_filter(x, w, order, axis=0, mode="interp")`, w = the
+    largest odd number <= min(window, T); the identity when w <= order."""
+    from scipy.signal import savgol_filter
+
+    w = min(window, T if T % 2 else T - 1)
+    if w <= order:
+        return torch.eye(T, dtype=torch.float64)
+    return torch.as_tensor(savgol_filter(np.eye(T), w, order, axis=0, mode="interp"))
 
 
 def sinusoid(x: torch.Tensor, dim: int) -> torch.Tensor:
@@ -310,4 +332,7 @@ class RefinementNet(nn.Module):
             tokens = self.interaction(tokens)
             h, o = tokens[:, :T], tokens[:, T:]
         residual = torch.cat([self.head_h(h), self.head_o(o)], dim=-1)
-        return y + residual.to(y.dtype)
+        out = y + residual.to(y.dtype)
+        if cfg.smooth_window:
+            out = torch.einsum("ts,bsd->btd", savgol_matrix(T, cfg.smooth_window).to(out), out)
+        return out

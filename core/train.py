@@ -169,7 +169,8 @@ def make_physics_fn(contexts: Sequence[Any], stats: Any, use_dyn: bool = True, u
 def model_config_from(cfg: Any) -> ModelConfig:
     """ModelConfig from a TrainConfig (fields geometric, grounding, interaction, width, layers, heads)."""
     return ModelConfig(geometric=cfg.geometric, grounding=cfg.grounding, interaction=cfg.interaction,
-                       width=cfg.width, layers=cfg.layers, heads=cfg.heads)
+                       width=cfg.width, layers=cfg.layers, heads=cfg.heads,
+                       smooth_window=cfg.smooth_window)
 
 
 def diffusion_config_from(cfg: Any) -> DiffusionConfig:
@@ -412,7 +413,8 @@ def refine_clip(model: RefinementNet, y_traj: HOITrajectory, cond: ClipCond | No
                 batch_size: int = 16) -> HOITrajectory:
     """Refine a whole clip: windows of `window` frames every `stride` (the last one ending at the clip's end;
     a clip shorter than a window is edge-padded), each sampled with `diffusion.sample`, overlapping frames
-    averaged, rot6d re-orthonormalised. Deterministic for a given `seed`. Returns y_traj with refined poses."""
+    averaged with a Hann taper over each window (frames near a window's edge, where it sees one-sided context,
+    count less), rot6d re-orthonormalised. Deterministic for a given `seed`. Returns y_traj with refined poses."""
     if cond is None:
         from dhoi_bench.core.objects import keypoints, load_object
         cond = ClipCond(keypoints(load_object(y_traj.object_name)))
@@ -424,6 +426,8 @@ def refine_clip(model: RefinementNet, y_traj: HOITrajectory, cond: ClipCond | No
     starts = window_starts(T, window, stride)
     acc = torch.zeros_like(y)
     cnt = torch.zeros(T, 1, device=dev)
+    pos = torch.arange(window, dtype=y.dtype, device=dev)
+    taper = (0.5 - 0.5 * torch.cos(2 * math.pi * (pos + 0.5) / window)).clamp(min=1e-3)[:, None]  # (window, 1)
     g = torch.Generator().manual_seed(seed)
     K = torch.eye(3) if y_traj.K is None else torch.as_tensor(y_traj.K, dtype=torch.float32)
     size = torch.zeros(2) if cond.image_size is None else torch.as_tensor(cond.image_size, dtype=torch.float32)
@@ -441,7 +445,7 @@ def refine_clip(model: RefinementNet, y_traj: HOITrajectory, cond: ClipCond | No
         x = diffusion.sample(lambda z, yy, n: model(z, yy, n, rc), ys, sampler=sampler, generator=g)
         for i, s in enumerate(chunk):
             e = min(s + window, T)
-            acc[s:e] += x[i, : e - s]
-            cnt[s:e] += 1
+            acc[s:e] += taper[: e - s] * x[i, : e - s]
+            cnt[s:e] += taper[: e - s]
     model.train(was_training)
     return state_to_trajectory((acc / cnt).cpu().double(), y_traj)

@@ -6,7 +6,7 @@ import torch
 
 from dhoi_bench.core.mano import ManoLayer, load_mano
 from dhoi_bench.core.model import (ModelConfig, RefineCond, RefinementNet, SparseMano, farthest_point_ids,
-                                   project_points)
+                                   project_points, savgol_matrix)
 from dhoi_bench.core.rotations import axis_angle_to_matrix, matrix_to_rot6d
 from dhoi_bench.core.state import STATE_DIM
 
@@ -43,6 +43,32 @@ def test_output_shape_and_residual_form():
         torch.nn.init.zeros_(head[-1].weight)
         torch.nn.init.zeros_(head[-1].bias)
     assert torch.equal(net(z, y, n, cond), y)
+
+
+@pytest.mark.parametrize("T, window", [(32, 11), (9, 11), (6, 11), (2, 5)])
+def test_savgol_matrix_matches_scipy(T, window):
+    import numpy as np
+    from scipy.signal import savgol_filter
+
+    x = np.random.default_rng(T).normal(size=(T, 4))
+    w = min(window, T if T % 2 else T - 1)
+    want = x if w <= 2 else savgol_filter(x, w, 2, axis=0, mode="interp")
+    np.testing.assert_allclose(savgol_matrix(T, window).numpy() @ x, want, atol=1e-12)
+
+
+def test_output_filter_smooths_the_residual_sum():
+    torch.manual_seed(0)
+    net = RefinementNet(ModelConfig(**SMALL, smooth_window=5))
+    z, y, n, cond = _inputs()
+    S = savgol_matrix(6, 5).float()
+    torch.testing.assert_close(net(z, y, n, cond), torch.einsum("ts,bsd->btd", S, y))  # untrained: S y
+    for head in (net.head_h, net.head_o):
+        torch.nn.init.normal_(head[-1].weight, std=0.1)
+    plain = RefinementNet(ModelConfig(**SMALL))
+    plain.load_state_dict(net.state_dict())
+    torch.testing.assert_close(net(z, y, n, cond), torch.einsum("ts,bsd->btd", S, plain(z, y, n, cond)))
+    with pytest.raises(Exception, match="smooth_window"):
+        ModelConfig(smooth_window=4)
 
 
 @pytest.mark.parametrize("switch", [{}, {"geometric": False}, {"grounding": False}, {"interaction": False},
