@@ -48,7 +48,7 @@ class PriorConfig:
     nu: float = 4.0
     nu_bounds: tuple[float, float] = (0.2, 1000.0)
     max_iter: int = 1000
-    tol: float = 1e-8
+    tol: float = 1e-7
     min_sigma: float = 1e-8
 
     def __post_init__(self) -> None:
@@ -143,6 +143,10 @@ class ActuationPrior:
                            "sigma": self.sigma.tolist(), "nu": [None if np.isnan(v) else v for v in self.nu]})
 
 
+NU_SEARCH_ROWS = 8192
+NU_TOL = 1e-4  # relative change of nu that counts as converged (nu matters to ~1e-3 at most)
+
+
 def _t_loglik(x: np.ndarray, mu: np.ndarray, sigma: np.ndarray, nu: np.ndarray) -> np.ndarray:
     """Mean Student-t log-likelihood per column of x (N, D); mu, sigma, nu (D,)."""
     z2 = ((x - mu) / sigma) ** 2
@@ -179,17 +183,20 @@ def _fit_t(x: np.ndarray, nu0: float, fit_nu: bool, cfg: PriorConfig) -> tuple[n
     sigma = 1.4826 * np.median(np.abs(x - mu), axis=0)
     sigma = np.where(sigma > cfg.min_sigma, sigma, np.maximum(x.std(0), cfg.min_sigma))
     nu = np.full(mu.shape, float(nu0))
+    # The nu search evaluates the likelihood ~50 times per EM iteration: on large sample sets it runs on an evenly
+    # strided subset of at most NU_SEARCH_ROWS rows (nu is a shape parameter; mu and sigma use every row).
+    x_nu = x[::max(1, math.ceil(len(x) / NU_SEARCH_ROWS))]
     for _ in range(cfg.max_iter):
         r = x - mu
         u = (nu + 1.0) / (nu + (r / sigma) ** 2)  # E-step weights (N, D)
         mu_new = (u * x).sum(0) / u.sum(0)
         sigma_new = np.sqrt(np.maximum((u * (x - mu_new) ** 2).mean(0), cfg.min_sigma ** 2))
-        nu_new = _best_nu(x, mu_new, sigma_new, cfg.nu_bounds) if fit_nu else nu
+        nu_new = _best_nu(x_nu, mu_new, sigma_new, cfg.nu_bounds) if fit_nu else nu
         change = max(np.max(np.abs(mu_new - mu) / sigma_new), np.max(np.abs(np.log(sigma_new / sigma))))
         # the likelihood is flat in nu to float precision below |d log nu| ~ 1e-7, so nu gets a looser test
         nu_change = np.max(np.abs(np.log(nu_new / nu)))
         mu, sigma, nu = mu_new, sigma_new, nu_new
-        if change < cfg.tol and nu_change < max(cfg.tol, 1e-5):
+        if change < cfg.tol and nu_change < max(cfg.tol, NU_TOL):
             break
     return mu, sigma, nu
 

@@ -105,7 +105,7 @@ class TrainConfig:
     grounding: bool = _help("visual grounding (module ablation; needs features)", default=True)
     interaction: bool = _help("hand-object interaction attention (module ablation)", default=True)
     smooth_window: int = _help("Savitzky-Golay output filter of the network [frames, odd; 0 = off]; see "
-                               "core/model.py", default=0)
+                               "core/model.py", default=11)
     width: int = _help("token width", default=128)
     layers: int = _help("attention layers per stage", default=2)
     heads: int = _help("attention heads", default=4)

@@ -66,11 +66,19 @@ def build_physics(cfg: TrainConfig, pairs, clips):
         if c.clip_id not in by_clip:
             by_clip[c.clip_id] = make_context(layers[p.gt.side], p.gt, c.object_mesh(), get_spec(c.object_name).mass_kg)
     contexts = [by_clip[c.clip_id] for c in clips]
-    states = [trajectory_to_state(p.gt, as_tensor=True, dtype=torch.float64) for p in pairs]
-    contacts = [geometric_contact(x, ctx) if p.gt.contact is None else torch.as_tensor(p.gt.contact)
-                for x, ctx, p in zip(states, contexts, pairs)]
-    pairs = [replace(p, gt=p.gt.replace(contact=c.numpy())) for p, c in zip(pairs, contacts)]
-    stats = fit_physics_stats(states, contexts, contacts, PriorConfig(family=cfg.prior, nu=cfg.prior_nu))
+    # GT-only quantities once per clip (a clip appears once per estimate draw).
+    first = {}
+    for k, c in enumerate(clips):
+        first.setdefault(c.clip_id, k)
+    states, contacts = {}, {}
+    for cid, k in first.items():
+        states[cid] = trajectory_to_state(pairs[k].gt, as_tensor=True, dtype=torch.float64)
+        gt_contact = pairs[k].gt.contact
+        contacts[cid] = (geometric_contact(states[cid], by_clip[cid]) if gt_contact is None
+                         else torch.as_tensor(gt_contact))
+    pairs = [replace(p, gt=p.gt.replace(contact=contacts[c.clip_id].numpy())) for p, c in zip(pairs, clips)]
+    stats = fit_physics_stats(list(states.values()), [by_clip[cid] for cid in states], list(contacts.values()),
+                              PriorConfig(family=cfg.prior, nu=cfg.prior_nu))
     stats.save(Path(cfg.out) / "physics_stats.npz")
     return make_physics_fn(contexts, stats, use_dyn=use_dyn, use_act=use_act), pairs
 
