@@ -1,12 +1,16 @@
 """Reconstruction tables on the built-in test split: main comparison, loss, module and distribution ablations.
 
-    .venv/bin/python benchmarks/reconstruction_tables.py [--root data/synth] [--steps 1500] [--out runs/tables]
+    .venv/bin/python benchmarks/reconstruction_tables.py [--root data/synth] [--steps 500] [--out runs/tables]
 
-Every run trains `dhoi-bench train` with one change against the full model, then scores it with
-`dhoi-bench reconstruct` (same simulated `dexycb` estimates, same seed). Finished runs (their metrics.json
-exists) are skipped, so the command resumes after an interruption. Writes `leaderboards/reconstruction_synth.md`
-and `.csv` with the commit, the schedule and the seed, and the distribution ablation's held-out NLL of each
-fitted prior on GT validation actuation.
+Main table: the input estimates, the Savitzky-Golay smoothing baseline and the shipped checkpoint
+(`core/assets/dynamichoi_default.pt`, trained by `scripts/train_default_model.py` with the `TrainConfig`
+schedule). Ablations: every run trains with one change against the full model on the shorter `--steps` schedule
+(the full model is retrained on that schedule too, so each ablation table compares like with like), then is
+scored like `dhoi-bench reconstruct`. All runs share one set of training estimates and one set of simulated
+`dexycb` test / val estimates (seed 0, written once to OUT/estimates). Finished runs (their metrics.json exists)
+are skipped, so the command resumes after an interruption. Writes `leaderboards/reconstruction_synth.md` and
+`.csv` with the commit, the schedules and the seed, and the distribution ablation's held-out NLL of each fitted
+prior on GT validation actuation.
 """
 from __future__ import annotations
 
@@ -21,42 +25,74 @@ from dhoi_bench.configs import ReconstructConfig, TrainConfig
 
 COLUMNS = ("mpjpe_mm", "pa_mpjpe_mm", "auc", "accel_mm_f2", "adds_auc10", "add_auc10", "deg5cm5_pct",
            "obj_accel_mm_f2")
-# name -> (table, TrainConfig changes against the full model)
+# name -> (table, TrainConfig changes against the shipped configuration, schedule: "full" or "short").
+# The module ablation keeps the shipped configuration (L_diff only) and its full schedule: its runs are cheap.
+# Every run with a physics term costs ~10x more per step (the batched dynamics per window), so the loss and
+# distribution ablations use the short schedule, and each compares against its own L_diff / full-loss run.
+PHYS = dict(use_dyn=True, use_act=True)
 RUNS = {
-    "full": ("main", {}),
-    "L_diff": ("loss", dict(use_dyn=False, use_act=False)),
-    "L_diff + L_act": ("loss", dict(use_dyn=False)),
-    "L_diff + L_dyn": ("loss", dict(use_act=False)),
-    "w/o geometric": ("module", dict(geometric=False)),
-    "w/o interaction": ("module", dict(interaction=False)),
-    "Gaussian": ("distribution", dict(prior="gaussian")),
-    "Laplace": ("distribution", dict(prior="laplace")),
-    "Cauchy": ("distribution", dict(prior="cauchy")),
-    "fixed nu=10": ("distribution", dict(prior="student_t_fixed_nu", prior_nu=10.0)),
-    "fixed nu=5": ("distribution", dict(prior="student_t_fixed_nu", prior_nu=5.0)),
-    "fixed nu=2": ("distribution", dict(prior="student_t_fixed_nu", prior_nu=2.0)),
+    "w/o geometric": ("module", dict(geometric=False), "full"),
+    "w/o interaction": ("module", dict(interaction=False), "full"),
+    "w/o output filter": ("module", dict(smooth_window=0), "full"),
+    "L_diff": ("loss", dict(use_dyn=False, use_act=False), "short"),
+    "L_diff + L_act": ("loss", dict(use_dyn=False, use_act=True), "short"),
+    "L_diff + L_dyn": ("loss", dict(use_dyn=True, use_act=False), "short"),
+    "L_diff + L_dyn + L_act": ("loss", PHYS, "short"),
+    "Gaussian": ("distribution", dict(PHYS, prior="gaussian"), "short"),
+    "Laplace": ("distribution", dict(PHYS, prior="laplace"), "short"),
+    "Cauchy": ("distribution", dict(PHYS, prior="cauchy"), "short"),
+    "fixed nu=10": ("distribution", dict(PHYS, prior="student_t_fixed_nu", prior_nu=10.0), "short"),
+    "fixed nu=5": ("distribution", dict(PHYS, prior="student_t_fixed_nu", prior_nu=5.0), "short"),
+    "fixed nu=2": ("distribution", dict(PHYS, prior="student_t_fixed_nu", prior_nu=2.0), "short"),
 }
+NLL_NAME = {"L_diff + L_dyn + L_act": "full"}  # the fitted-nu Student-t run of the distribution table
 
 
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
+class _Shared:
+    """Training pairs (built once, on first use) and the test / val estimate source shared by every run."""
+
+    def __init__(self, base: TrainConfig, root: Path, out: Path) -> None:
+        self.base, self.root, self.out = base, root, out
+        self._pairs = None
+
+    def pairs(self):
+        if self._pairs is None:
+            from dhoi_bench.commands.train import build_pairs
+            self._pairs = build_pairs(self.base)
+        return self._pairs
+
+    def estimates(self) -> Path:
+        from dhoi_bench.core.data.dexycb import DexYCB
+        from dhoi_bench.core.estimators import write_estimates
+
+        path = self.out / "estimates"
+        if not (path / "source.json").is_file():
+            clips = [c for sub in ("val", "test") for c in DexYCB(self.root, split="s0", subset=sub)]
+            write_estimates(clips, "dexycb", path, seed=0)
+        return path
 
 
-def _run(name: str, changes: dict, base: TrainConfig, root: Path, out: Path) -> dict:
+def _reconstruct(shared: _Shared, checkpoint: Path | None, run_dir: Path) -> dict:
     from dhoi_bench.commands.reconstruct import run as reconstruct
-    from dhoi_bench.commands.train import run as train
 
-    run_dir = out / name.replace(" ", "_").replace("/", "").replace("=", "")
     metrics = run_dir / "rec" / "metrics.json"
     if not metrics.is_file():
-        cfg = replace(base, out=run_dir, **changes)
-        train(cfg)
-        reconstruct(ReconstructConfig(root=root, checkpoint=run_dir / "checkpoint.pt", out=run_dir / "rec"))
+        reconstruct(ReconstructConfig(root=shared.root, estimates=shared.estimates(), checkpoint=checkpoint,
+                                      out=run_dir / "rec"))
     return json.loads(metrics.read_text())
+
+
+def _run(name: str, changes: dict, steps: int, shared: _Shared) -> dict:
+    from dhoi_bench.commands.train import build_physics
+    from dhoi_bench.core.train import WindowDataset, train
+
+    run_dir = shared.out / name.replace(" ", "_").replace("/", "").replace("=", "")
+    if not (run_dir / "rec" / "metrics.json").is_file():
+        cfg = replace(shared.base, out=run_dir, steps=steps, **changes)
+        pairs, clips = shared.pairs()
+        physics, pairs = build_physics(cfg, pairs, clips)
+        train(cfg, WindowDataset(pairs, cfg.window, cfg.stride), physics=physics)
+    return _reconstruct(shared, run_dir / "checkpoint.pt", run_dir)
 
 
 def _prior_nll(root: Path) -> dict[str, float]:
@@ -93,40 +129,55 @@ def _prior_nll(root: Path) -> dict[str, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--root", type=Path, default=Path("data/synth"))
-    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--steps", type=int, default=500, help="schedule of the ablation runs")
     ap.add_argument("--out", type=Path, default=Path("runs/tables"))
     ap.add_argument("--runs", nargs="*", default=list(RUNS))
     ap.add_argument("--leaderboard", type=Path, default=Path("leaderboards"))
     args = ap.parse_args()
-    base = TrainConfig(dataset=args.root, steps=args.steps, progress=False)
-    results = {name: _run(name, RUNS[name][1], base, args.root, args.out) for name in args.runs}
+    from dhoi_bench.commands.reconstruct import _checkpoint_path
+    from dhoi_bench.core.train import load_checkpoint
+
+    shipped_cfg = load_checkpoint(_checkpoint_path(ReconstructConfig()))["config"]
+    keep = {k: v for k, v in shipped_cfg.items() if k in TrainConfig.__dataclass_fields__ and k not in ("dataset", "out")}
+    keep = {k: tuple(v) if isinstance(v, list) else v for k, v in keep.items()}
+    base = replace(TrainConfig(), **keep, dataset=args.root, progress=False)
+    shared = _Shared(base, args.root, args.out)
+    shipped = _reconstruct(shared, None, args.out / "shipped")
+    steps = {"full": base.steps, "short": args.steps}
+    results = {name: _run(name, RUNS[name][1], steps[RUNS[name][2]], shared) for name in args.runs}
     nll = _prior_nll(args.root)
-    rows = []
-    first = results[args.runs[0]]["rows"]
-    for method in ("input estimates", next(k for k in first if k.startswith("smoothing"))):
-        rows.append(("main", method, first[method], ""))
+    rows = [("main", method, m, "") for method, m in shipped["rows"].items()]
+    rows.append(("module", "DynamicHOI (shipped)", shipped["rows"]["DynamicHOI"], ""))
     for name in args.runs:
-        table, _ = RUNS[name]
-        label = "DynamicHOI" if name == "full" else f"DynamicHOI {name}"
-        rows.append((table, label, results[name]["rows"]["DynamicHOI"], f"{nll[name]:.3f}" if name in nll else ""))
-        if name == "full":
-            for t in ("loss", "module", "distribution"):
-                rows.append((t, "DynamicHOI (full)", results[name]["rows"]["DynamicHOI"], f"{nll['full']:.3f}" if t == "distribution" else ""))
-    prov = (f"commit {_commit()}, built-in test split of {args.root}, simulated `dexycb` estimates (seed 0), "
-            f"training seed {base.seed}, {args.steps} steps (batch {base.batch_size}, window {base.window}), "
-            "grounding off (no cached features in training; the module-ablation row `w/o grounding` is therefore "
-            "not reported)")
+        table, _, sched = RUNS[name]
+        m = results[name]["rows"]["DynamicHOI"]
+        label = f"DynamicHOI {name} ({steps[sched]} steps)"
+        if name in NLL_NAME:
+            rows.append(("distribution", f"DynamicHOI Student-t, fitted nu ({steps[sched]} steps)", m,
+                         f"{nll[NLL_NAME[name]]:.3f}"))
+        rows.append((table, label, m, f"{nll[name]:.3f}" if name in nll else ""))
+    prov = (f"commit {_commit()}, built-in test split of {args.root} ({shipped['clips']} clips), simulated `dexycb` "
+            f"estimates (seed 0), training seed {base.seed}, batch {base.batch_size}, window {base.window}; main "
+            f"table: the shipped checkpoint ({base.steps} steps, L_diff only); module ablation: the shipped "
+            f"configuration minus one module, {base.steps} steps; loss and distribution ablations: {args.steps} "
+            "steps each (physics terms cost ~10x per step). Visual "
+            "grounding is off in every run (training reads no cached features), so the module ablation has no "
+            "`w/o grounding` row.")
     args.leaderboard.mkdir(parents=True, exist_ok=True)
-    lines = ["# Reconstruction on the built-in data (DexYCB layout, s0 test split)", "", prov,
-             "`python benchmarks/reconstruction_tables.py` regenerates this table.", ""]
+    lines = ["# Reconstruction on the built-in data (DexYCB layout, s0 test split)", "", prov, "",
+             "`.venv/bin/python benchmarks/reconstruction_tables.py` regenerates these tables.", ""]
     for table in ("main", "loss", "module", "distribution"):
-        lines += [f"## {table}", "", "| method | " + " | ".join(COLUMNS) + (" | held-out NLL |" if table == "distribution" else " |"),
-                  "|---" * (len(COLUMNS) + 1 + (table == "distribution")) + "|"]
+        nll_col = table == "distribution"
+        lines += [f"## {table}", "", "| method | " + " | ".join(COLUMNS) + (" | held-out NLL |" if nll_col else " |"),
+                  "|---" * (len(COLUMNS) + 1 + nll_col) + "|"]
         for t, label, m, n in rows:
             if t == table:
                 cells = [f"{m[c]:.3f}" if c == "auc" else f"{m[c]:.2f}" for c in COLUMNS]
-                lines.append(f"| {label} | " + " | ".join(cells) + (f" | {n} |" if table == "distribution" else " |"))
+                lines.append(f"| {label} | " + " | ".join(cells) + (f" | {n} |" if nll_col else " |"))
         lines.append("")
+    if "inference_fps" in shipped:
+        lines += [f"Inference of the shipped model: {shipped['inference_fps']:.0f} refined frames/s on this machine "
+                  "(features excluded).", ""]
     (args.leaderboard / "reconstruction_synth.md").write_text("\n".join(lines))
     with open(args.leaderboard / "reconstruction_synth.csv", "w", newline="") as f:
         w = csv.writer(f)

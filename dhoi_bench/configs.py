@@ -95,7 +95,7 @@ class TrainConfig:
     resume: bool = _help("resume from OUT/checkpoint.pt when it exists", default=True)
     progress: bool = _help("show a progress bar", default=True)
     lambda_dyn: float = _help("weight lambda_d of L_dyn (L_dyn is ~1e4 on jittery estimates, see README)", default=1e-4)
-    lambda_act: float = _help("weight lambda_a of L_act", default=1e-2)
+    lambda_act: float = _help("weight lambda_a of L_act", default=1e-3)
     use_dyn: bool = _help("use the dynamics loss L_dyn (loss ablation)", default=True)
     use_act: bool = _help("use the actuation loss L_act (loss ablation)", default=True)
     prior: Literal["student_t", "student_t_fixed_nu", "gaussian", "laplace", "cauchy"] = _help(

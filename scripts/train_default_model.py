@@ -3,8 +3,11 @@
     .venv/bin/dhoi-bench data synth                       # the default built-in dataset (data/synth)
     .venv/bin/python scripts/train_default_model.py       # trains runs/default, writes the asset
 
-Runs `dhoi-bench train` with the `TrainConfig` defaults (simulated `dexycb` estimates, L_diff + L_dyn + L_act,
-Student-t prior; `--steps` overrides the schedule), resumable like any training run, then writes the inference
+Runs `dhoi-bench train` with the `TrainConfig` defaults (simulated `dexycb` estimates, 4 estimate draws per clip,
+Savitzky-Golay output filter, 2000 steps) but, unless `--physics` is given, with L_diff alone: with the physics
+terms at their default weights L_diff plateaued at ~0.62 (mean over steps 750-1000) against ~0.20 without them on
+the built-in data, and the shipped model should be the best one measured (the loss ablation in
+`leaderboards/reconstruction_synth.md` reports both). Resumable like any training run; then writes the inference
 part of the checkpoint (model weights, model / diffusion / train configs, step; no optimizer or RNG state) to
 `--asset` atomically. `dhoi-bench reconstruct` loads that file when no `--checkpoint` is given.
 """
@@ -30,13 +33,20 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("runs/default"))
     ap.add_argument("--steps", type=int, default=TrainConfig().steps)
     ap.add_argument("--asset", type=Path, default=ASSET)
+    ap.add_argument("--physics", action="store_true", help="train with L_diff + L_dyn + L_act (TrainConfig weights)")
     args = ap.parse_args()
-    cfg = replace(TrainConfig(), dataset=args.dataset, out=args.out, steps=args.steps)
+    cfg = replace(TrainConfig(), dataset=args.dataset, out=args.out, steps=args.steps,
+                  use_dyn=args.physics, use_act=args.physics)
     train(cfg)
-    ck = load_checkpoint(args.out / CKPT_NAME)
+    write_asset(args.out / CKPT_NAME, args.asset)
+
+
+def write_asset(checkpoint: Path, asset: Path) -> None:
+    """The inference part of a training checkpoint, written atomically to `asset`."""
+    ck = load_checkpoint(checkpoint)
     keep = {k: ck[k] for k in ("model", "step", "config", "model_config", "diffusion_config")}
-    atomic_write_bytes(args.asset, lambda f: torch.save(keep, f))
-    print(f"wrote {args.asset} (step {keep['step']}, {args.asset.stat().st_size / 1e6:.1f} MB)")
+    atomic_write_bytes(asset, lambda f: torch.save(keep, f))
+    print(f"wrote {asset} (step {keep['step']}, {asset.stat().st_size / 1e6:.1f} MB)")
 
 
 if __name__ == "__main__":
