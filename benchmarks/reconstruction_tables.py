@@ -8,7 +8,7 @@ schedule). Ablations: every run trains with one change against the full model on
 (the full model is retrained on that schedule too, so each ablation table compares like with like), then is
 scored like `dhoi-bench reconstruct`. All runs share one set of training estimates and one set of simulated
 `dexycb` test / val estimates (seed 0, written once to OUT/estimates). Finished runs (their metrics.json exists)
-are skipped, so the command resumes after an interruption. Writes `leaderboards/reconstruction_synth.md` and
+are skipped, so the command resumes after an interruption. Writes `leaderboards/reconstruction_ablations_synth.md` and
 `.csv` with the commit, the schedules and the seed, and the distribution ablation's held-out NLL of each fitted
 prior on GT validation actuation.
 """
@@ -138,7 +138,7 @@ def main() -> None:
     from dhoi_bench.core.train import load_checkpoint
 
     shipped_cfg = load_checkpoint(_checkpoint_path(ReconstructConfig()))["config"]
-    keep = {k: v for k, v in shipped_cfg.items() if k in TrainConfig.__dataclass_fields__ and k not in ("dataset", "out")}
+    keep = {k: v for k, v in shipped_cfg.items() if k in TrainConfig.__dataclass_fields__ and k not in ("dataset", "out", "progress")}
     keep = {k: tuple(v) if isinstance(v, list) else v for k, v in keep.items()}
     base = replace(TrainConfig(), **keep, dataset=args.root, progress=False)
     shared = _Shared(base, args.root, args.out)
@@ -178,8 +178,8 @@ def main() -> None:
     if "inference_fps" in shipped:
         lines += [f"Inference of the shipped model: {shipped['inference_fps']:.0f} refined frames/s on this machine "
                   "(features excluded).", ""]
-    (args.leaderboard / "reconstruction_synth.md").write_text("\n".join(lines))
-    with open(args.leaderboard / "reconstruction_synth.csv", "w", newline="") as f:
+    (args.leaderboard / "reconstruction_ablations_synth.md").write_text("\n".join(lines))
+    with open(args.leaderboard / "reconstruction_ablations_synth.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["table", "method", *COLUMNS, "heldout_nll", "provenance"])
         for t, label, m, n in rows:

@@ -7,7 +7,7 @@ Runs `dhoi-bench train` with the `TrainConfig` defaults (simulated `dexycb` esti
 Savitzky-Golay output filter, 2000 steps) but, unless `--physics` is given, with L_diff alone: with the physics
 terms at their default weights L_diff plateaued at ~0.62 (mean over steps 750-1000) against ~0.20 without them on
 the built-in data, and the shipped model should be the best one measured (the loss ablation in
-`leaderboards/reconstruction_synth.md` reports both). Resumable like any training run; then writes the inference
+`leaderboards/reconstruction_ablations_synth.md` reports both). Resumable like any training run; then writes the inference
 part of the checkpoint (model weights, model / diffusion / train configs, step; no optimizer or RNG state) to
 `--asset` atomically. `dhoi-bench reconstruct` loads that file when no `--checkpoint` is given.
 """
