@@ -265,14 +265,14 @@ def retarget_trajectory(
 def retarget_hoi_trajectory(traj: Any, object_mesh: Any, config: RetargetConfig = RetargetConfig(), source: str = "") -> RobotReference:
     """Glue for a `dhoi_bench.core.trajectory.HOITrajectory`: MANO forward kinematics, then `retarget_trajectory`.
 
-    Frames with `traj.valid == False` are rejected (cut or fill them first).
+    Frames with `traj.valid == False` (e.g. an estimator's missed frames) hold the finite filled values the
+    `HOITrajectory` contract requires (hold / interpolation, as pipelines fill them) and are retargeted as they are,
+    like every other frame: a downstream user of a reconstruction sees the same filled trajectory.
     """
     import torch
 
     from dhoi_bench.core.mano import ManoLayer, load_mano
 
-    if traj.valid is not None and not np.all(traj.valid):
-        raise ValidationError(f"clip {traj.clip_id}: {int((~np.asarray(traj.valid)).sum())} invalid frames; cut or fill them first")
     layer = ManoLayer(load_mano(side=traj.side))
     T = traj.hand_rotmats.shape[0]
     with torch.no_grad():

@@ -273,6 +273,11 @@ def test_hoi_trajectory_glue(model, side):
     tip_err = np.linalg.norm(ref.robot_keypoints[:, 1:] - tg.positions[:, :5], axis=-1)
     print(f"{side}: scale {ref.scale:.3f}, median tip error {np.median(tip_err) * 1e3:.1f} mm, pregrasp {ref.pregrasp_step}")
     assert np.median(tip_err) < 0.02, f"median tip error {np.median(tip_err) * 1e3:.1f} mm"
+    if side == "right":  # frames an estimator missed hold filled values and are retargeted as they are
+        valid = np.ones(T, dtype=bool)
+        valid[10:14] = False
+        ref_missed = R.retarget_hoi_trajectory(traj.replace(valid=valid), box, source="unit")
+        np.testing.assert_array_equal(ref_missed.robot_qpos, ref.robot_qpos)
 
 
 @pytest.mark.parametrize("obj,subject,index", [("025_mug", 3, 4), ("004_sugar_box", 4, 9),
