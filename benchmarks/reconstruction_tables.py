@@ -134,13 +134,8 @@ def main() -> None:
     ap.add_argument("--runs", nargs="*", default=list(RUNS))
     ap.add_argument("--leaderboard", type=Path, default=Path("leaderboards"))
     args = ap.parse_args()
-    from dhoi_bench.commands.reconstruct import _checkpoint_path
-    from dhoi_bench.core.train import load_checkpoint
-
-    shipped_cfg = load_checkpoint(_checkpoint_path(ReconstructConfig()))["config"]
-    keep = {k: v for k, v in shipped_cfg.items() if k in TrainConfig.__dataclass_fields__ and k not in ("dataset", "out", "progress")}
-    keep = {k: tuple(v) if isinstance(v, list) else v for k, v in keep.items()}
-    base = replace(TrainConfig(), **keep, dataset=args.root, progress=False)
+    # The shipped recipe (scripts/train_default_model.py): TrainConfig defaults with L_diff only.
+    base = TrainConfig(dataset=args.root, progress=False, use_dyn=False, use_act=False)
     shared = _Shared(base, args.root, args.out)
     shipped = _reconstruct(shared, None, args.out / "shipped")
     steps = {"full": base.steps, "short": args.steps}

@@ -35,8 +35,10 @@ def _checkpoint_path(cfg: ReconstructConfig) -> Path:
 
 def _clips(cfg: ReconstructConfig, subset: str):
     if cfg.dataset in ("ho3d", "hot3d"):
-        raise NotAvailableError(f"--dataset {cfg.dataset}: the {cfg.dataset.upper()} loader is not yet available; "
-                                "use --dataset dexycb --root DIR or the built-in data")
+        raise NotAvailableError(f"--dataset {cfg.dataset}: reconstruct is not yet wired to the {cfg.dataset.upper()} "
+                                f"loader (dhoi_bench.core.data.{cfg.dataset} reads it; its objects are not in the YCB "
+                                "catalog the model's keypoints and metrics use); use --dataset dexycb --root DIR or "
+                                "the built-in data")
     from dhoi_bench.core.data.dexycb import DexYCB
 
     root = cfg.root or DEFAULT_ROOT
