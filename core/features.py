@@ -481,3 +481,20 @@ def cache_features(clip, encoder: VisualEncoder, cache_dir: str | os.PathLike, b
              dim=np.array(encoder.dim), patch=np.array(encoder.patch))
     os.replace(tmp, path)
     return path
+
+
+def find_features(cache_dir: str | os.PathLike, clip_id: str, encoder_id: str | None = None) -> Path:
+    """The cache file of `clip_id` in `cache_dir` (written by `cache_features` / `dhoi-bench data features`).
+
+    `encoder_id` (e.g. "default_cnn_v1", "dinov2_vits14") narrows the search when several encoders were cached.
+    Raises MissingFileError when there is none and ValidationError when the choice is ambiguous."""
+    cache_dir = Path(cache_dir)
+    pattern = f"{_UNSAFE.sub('_', clip_id)}__{encoder_id or '*'}__*.npz"
+    hits = sorted(p for p in cache_dir.glob(pattern) if ".tmp" not in p.name)
+    if not hits:
+        raise MissingFileError(f"no cached features for clip {clip_id} in {cache_dir} (pattern {pattern}); compute "
+                               "them with `dhoi-bench data features --dataset ROOT [--out DIR]`")
+    if len(hits) > 1:
+        raise ValidationError(f"several feature caches for clip {clip_id} in {cache_dir}: "
+                              f"{[p.name for p in hits]}; keep one encoder / weights version per directory")
+    return hits[0]

@@ -56,17 +56,22 @@ PhysicsFn = Callable[[torch.Tensor, torch.Tensor, Mapping[str, torch.Tensor]], M
 @dataclass(frozen=True)
 class ClipPair:
     """One training clip: GT `gt` and framewise estimate `est` (same frames), canonical object keypoints (9, 3)
-    [m], and the image size (width, height) [px] or None."""
+    [m], the image size (width, height) [px] or None, and the cached visual features (T, C, h, w) float16 of
+    its frames or None (visual grounding off)."""
 
     gt: HOITrajectory
     est: HOITrajectory
     keypoints: np.ndarray
     image_size: tuple[int, int] | None = None
+    features: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.gt.num_frames != self.est.num_frames:
             raise ShapeError(f"ClipPair {self.gt.clip_id}: GT has {self.gt.num_frames} frames, the estimate "
                              f"{self.est.num_frames}")
+        if self.features is not None and (self.features.ndim != 4 or len(self.features) != self.gt.num_frames):
+            raise ShapeError(f"ClipPair {self.gt.clip_id}: features {self.features.shape}, expected "
+                             f"({self.gt.num_frames}, C, h, w)")
 
 
 def window_starts(T: int, window: int, stride: int) -> list[int]:
@@ -92,7 +97,8 @@ def _pad_edge(x: torch.Tensor, length: int) -> torch.Tensor:
 class WindowDataset(Dataset):
     """Fixed-length windows over clips. Items are dicts of tensors: x0 (T, D), y (T, D), valid (T,) bool (GT
     valid, False on padding), contact (T,) bool, betas (10,) (of the estimate), keypoints (9, 3), K (3, 3),
-    image_size (2,), is_left () bool, clip () long (index into `pairs`), start () long."""
+    image_size (2,), is_left () bool, clip () long (index into `pairs`), start () long, and features
+    (T, C, h, w) float32 when the pairs carry them (all or none must)."""
 
     def __init__(self, pairs: Sequence[ClipPair], window: int = 32, stride: int = 16) -> None:
         if not pairs:
@@ -101,6 +107,11 @@ class WindowDataset(Dataset):
         self._x0 = [trajectory_to_state(p.gt, as_tensor=True) for p in self.pairs]
         self._y = [trajectory_to_state(p.est, as_tensor=True) for p in self.pairs]
         self.index = [(c, s) for c, p in enumerate(self.pairs) for s in window_starts(p.gt.num_frames, window, stride)]
+        dims = {None if p.features is None else p.features.shape[1:] for p in self.pairs}
+        if len(dims) > 1:
+            raise ValidationError(f"WindowDataset: the clips' features differ in presence or shape ({dims}); give "
+                                  "every clip features from one encoder, or none")
+        self.feature_dim = None if None in dims else int(next(iter(dims))[0])
 
     def __len__(self) -> int:
         return len(self.index)
@@ -116,21 +127,24 @@ class WindowDataset(Dataset):
         pad[: e - s] = True
         K = torch.eye(3) if p.est.K is None else torch.as_tensor(p.est.K, dtype=torch.float32)
         size = torch.zeros(2) if p.image_size is None else torch.as_tensor(p.image_size, dtype=torch.float32)
-        return {
+        item = {
             "x0": _pad_edge(self._x0[c][s:e], W), "y": _pad_edge(self._y[c][s:e], W),
             "valid": _pad_edge(valid[s:e], W) & pad, "contact": _pad_edge(contact[s:e], W) & pad,
             "betas": torch.as_tensor(p.est.betas, dtype=torch.float32),
             "keypoints": torch.as_tensor(p.keypoints, dtype=torch.float32), "K": K, "image_size": size,
             "is_left": torch.tensor(p.est.side == "left"), "clip": torch.tensor(c), "start": torch.tensor(s),
         }
+        if p.features is not None:
+            item["features"] = _pad_edge(torch.from_numpy(p.features[s:e]).float(), W)
+        return item
 
 
 def collate(items: Sequence[Mapping[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
     return {k: torch.stack([it[k] for it in items]) for k in items[0]}
 
 
-def batch_cond(batch: Mapping[str, torch.Tensor], features: torch.Tensor | None = None) -> RefineCond:
-    return RefineCond(batch["betas"], batch["keypoints"], batch["is_left"], batch["K"], features,
+def batch_cond(batch: Mapping[str, torch.Tensor]) -> RefineCond:
+    return RefineCond(batch["betas"], batch["keypoints"], batch["is_left"], batch["K"], batch.get("features"),
                       batch["image_size"])
 
 
@@ -166,11 +180,13 @@ def make_physics_fn(contexts: Sequence[Any], stats: Any, use_dyn: bool = True, u
 
 
 # ------------------------------------------------------------------------------------------------ configs
-def model_config_from(cfg: Any) -> ModelConfig:
-    """ModelConfig from a TrainConfig (fields geometric, grounding, interaction, width, layers, heads)."""
+def model_config_from(cfg: Any, feature_dim: int | None = None) -> ModelConfig:
+    """ModelConfig from a TrainConfig (fields geometric, grounding, interaction, width, layers, heads,
+    smooth_window); `feature_dim` = C of the training features (None: no features, ModelConfig's default)."""
+    extra = {} if feature_dim is None else {"feature_dim": feature_dim}
     return ModelConfig(geometric=cfg.geometric, grounding=cfg.grounding, interaction=cfg.interaction,
                        width=cfg.width, layers=cfg.layers, heads=cfg.heads,
-                       smooth_window=cfg.smooth_window)
+                       smooth_window=cfg.smooth_window, **extra)
 
 
 def diffusion_config_from(cfg: Any) -> DiffusionConfig:
@@ -284,7 +300,7 @@ def train(cfg: Any, dataset: WindowDataset, physics: PhysicsFn | None = None, st
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     random.seed(cfg.seed)
-    mcfg, dcfg = model_config_from(cfg), diffusion_config_from(cfg)
+    mcfg, dcfg = model_config_from(cfg, dataset.feature_dim), diffusion_config_from(cfg)
     model = RefinementNet(mcfg).to(dev)
     diffusion = Diffusion(dcfg)
     scale = state_scale(dcfg.trans_scale).to(dev)
@@ -436,7 +452,7 @@ def refine_clip(model: RefinementNet, y_traj: HOITrajectory, cond: ClipCond | No
         ys = torch.stack([_pad_edge(y[s:s + window], window) for s in chunk])
         feats = None
         if cond.features is not None:
-            feats = torch.stack([_pad_edge(cond.features[s:s + window], window) for s in chunk]).to(dev)
+            feats = torch.stack([_pad_edge(cond.features[s:s + window], window) for s in chunk]).to(dev, torch.float32)
         B = len(chunk)
         rc = RefineCond(torch.as_tensor(y_traj.betas, dtype=torch.float32).expand(B, 10).to(dev),
                         torch.as_tensor(cond.keypoints, dtype=torch.float32).expand(B, -1, 3).to(dev),

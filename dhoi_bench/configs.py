@@ -76,6 +76,8 @@ class DataFeaturesConfig:
 class TrainConfig:
     dataset: Path | None = _help("dataset root (built-in data if omitted)", default=None)
     out: Path = _help("run directory", default=Path("runs/train"))
+    features: Path | None = _help("visual feature cache of the dataset (`dhoi-bench data features`); visual "
+                                  "grounding reads it, and is off when omitted", default=None)
     device: str = _help("torch device", default="cpu")
     seed: int = _help("random seed", default=0)
     split: str = _help("DexYCB split (s0..s3); training uses its train subset", default="s0")
@@ -127,6 +129,8 @@ class ReconstructConfig:
     estimates: Path | None = _help("trajectory source of framewise estimates", default=None)
     estimator_profile: str | None = _help("simulated estimator profile", default=None)
     checkpoint: Path | None = _help("model checkpoint (the shipped one if omitted)", default=None)
+    features: Path | None = _help("visual feature cache (`dhoi-bench data features`), needed by a checkpoint "
+                                  "trained with grounding (ROOT/features if omitted)", default=None)
     out: Path = _help("output directory", default=Path("runs/reconstruct"))
     json: Path | None = _help("also write the metrics as JSON here", default=None)
 

@@ -40,3 +40,33 @@ def test_train_then_reconstruct(tiny_split, tmp_path):
     direct = evaluate([inputs.load(g.clip_id) for g in gts], gts, layers, object_info_from_meshes(tiny_split))
     for key, value in direct.items():
         assert result["rows"]["input estimates"][key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+
+
+def _write_feature_cache(root, out, dim=4):
+    """Random (F, dim, 3, 4) float16 maps per clip in the `cache_features` file format (the tiny split has no
+    renders to encode)."""
+    import numpy as np
+
+    from dhoi_bench.core.data.dexycb import DexYCB
+
+    out.mkdir()
+    rng = np.random.default_rng(0)
+    for clip in DexYCB(root, split="s0", subset="all"):
+        np.savez(out / f"{clip.clip_id}__fake_v1__000000000000.npz",
+                 features=rng.normal(size=(clip.num_frames, dim, 3, 4)).astype(np.float16),
+                 clip_id=np.array(clip.clip_id), encoder_id=np.array("fake_v1"), weights_hash=np.array("0" * 12),
+                 image_size=np.array([clip.width, clip.height]), dim=np.array(dim), patch=np.array(16))
+
+
+def test_grounding_checkpoint_needs_and_reads_features(tiny_split, tmp_path):
+    feats = tmp_path / "features"
+    _write_feature_cache(tiny_split, feats)
+    run = tmp_path / "train"
+    assert main(["train", "--dataset", str(tiny_split), "--out", str(run), "--features", str(feats), "--max-clips", "2",
+                 "--steps", "2", "--width", "16", "--layers", "1", "--heads", "2", "--batch-size", "2",
+                 "--no-progress"]) == 0
+    args = ["reconstruct", "--root", str(tiny_split), "--checkpoint", str(run / "checkpoint.pt"), "--out",
+            str(tmp_path / "rec")]
+    assert main(args) == 2  # trained with grounding, and ROOT/features does not exist: a clear error
+    assert main(args + ["--features", str(feats)]) == 0
+    assert json.loads((tmp_path / "rec" / "metrics.json").read_text())["features"] == str(feats)

@@ -19,6 +19,7 @@ from scipy.spatial.transform import Rotation
 
 from dhoi_bench.configs import TrainConfig
 from dhoi_bench.core.diffusion import Diffusion, DiffusionConfig
+from dhoi_bench.core.errors import ShapeError, ValidationError
 from dhoi_bench.core.model import ModelConfig, RefinementNet
 from dhoi_bench.core.state import state_scale, trajectory_to_state
 from dhoi_bench.core.train import (CKPT_NAME, LOG_NAME, ClipCond, ClipPair, WindowDataset, batch_cond, collate,
@@ -103,6 +104,31 @@ def test_short_training_decreases_loss_and_logs(tmp_path):
         assert out.num_frames == T and out.clip_id == y.clip_id
         again = refine_clip(model, y, ClipCond(KP, None, (320, 240)), diffusion, window=16, stride=8, seed=0)
         np.testing.assert_array_equal(out.hand_trans, again.hand_trans)
+
+
+def test_cached_features_reach_the_grounding_module(tmp_path):
+    rng = np.random.default_rng(0)
+    pairs = [make_pair(40, s) for s in range(2)]
+    pairs = [ClipPair(p.gt, p.est, p.keypoints, p.image_size,
+                      rng.normal(size=(40, 8, 6, 8)).astype(np.float16)) for p in pairs]
+    ds = WindowDataset(pairs, window=16, stride=8)
+    assert ds.feature_dim == 8 and ds[0]["features"].shape == (16, 8, 6, 8) and ds[0]["features"].dtype == torch.float32
+    with pytest.raises(ValidationError, match="features differ"):
+        WindowDataset([pairs[0], make_pair(40, 5)], window=16, stride=8)
+    with pytest.raises(ShapeError, match="features"):
+        ClipPair(pairs[0].gt, pairs[0].est, KP, (320, 240), np.zeros((39, 8, 6, 8), np.float16))
+    init = RefinementNet(ModelConfig(width=32, layers=1, heads=2, feature_dim=8)).phi_h.state_dict()
+    model = train(_cfg(tmp_path, steps=3), ds)["model"]
+    assert model.cfg.feature_dim == 8
+    moved = [not torch.equal(v, init[k]) for k, v in model.phi_h.state_dict().items()]
+    assert any(moved), "the grounding projection got no gradient: features did not reach the network"
+    # inference reads the same features (float16 cache -> float32)
+    y = pairs[0].est
+    with_f = refine_clip(model, y, ClipCond(KP, torch.from_numpy(pairs[0].features), (320, 240)), Diffusion(), window=16,
+                         stride=8)
+    other = torch.from_numpy(rng.normal(size=(40, 8, 6, 8)).astype(np.float16))
+    changed = refine_clip(model, y, ClipCond(KP, other, (320, 240)), Diffusion(), window=16, stride=8)
+    assert not np.allclose(with_f.hand_trans, changed.hand_trans)
 
 
 def test_refine_clip_with_identity_network_returns_y():

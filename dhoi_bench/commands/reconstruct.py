@@ -48,6 +48,21 @@ def _clips(cfg: ReconstructConfig, subset: str):
     return list(DexYCB(root, split="s0", subset=subset))
 
 
+def _feature_dir(cfg: ReconstructConfig, ckpt: Path) -> Path | None:
+    """The feature cache a checkpoint trained with visual grounding needs (None for one trained without)."""
+    from dhoi_bench.core.train import load_checkpoint
+
+    ck = load_checkpoint(ckpt)
+    if not (ck["model_config"].get("grounding") and (ck.get("config") or {}).get("features")):
+        return None
+    path = Path(cfg.features) if cfg.features is not None else Path(cfg.root or DEFAULT_ROOT) / "features"
+    if not path.is_dir():
+        raise MissingFileError(f"checkpoint {ckpt.name} was trained with visual grounding and needs cached features: "
+                               f"{path} not found; compute them with `dhoi-bench data features --dataset ROOT` or "
+                               "pass --features DIR")
+    return path
+
+
 def _estimates(cfg: ReconstructConfig, clips, desc: str):
     if cfg.estimates is not None:
         source = load_source(cfg.estimates)
@@ -81,7 +96,10 @@ def format_table(rows: dict[str, dict[str, float]]) -> str:
 
 def run(cfg: ReconstructConfig) -> int:
     from dhoi_bench.core.baselines import smooth_trajectory, tune_window
+    import torch
+
     from dhoi_bench.core.evaluate import evaluate, object_info_from_meshes
+    from dhoi_bench.core.features import find_features, load_features
     from dhoi_bench.core.mano import ManoLayer, load_mano
     from dhoi_bench.core.objects import keypoints, load_object
     from dhoi_bench.core.train import ClipCond, load_model, refine_clip
@@ -102,9 +120,13 @@ def run(cfg: ReconstructConfig) -> int:
 
     model, diffusion = load_model(ckpt)
     model.eval()
+    feat_dir = _feature_dir(cfg, ckpt)
+    conds = []
+    for clip in test:  # features are read from the cache before timing: extraction is not inference
+        feats = None if feat_dir is None else torch.from_numpy(load_features(find_features(feat_dir, clip.clip_id))[0])
+        conds.append(ClipCond(keypoints(load_object(clip.object_name, cfg.root)), feats, (clip.width, clip.height)))
     t0, frames, refined = time.perf_counter(), 0, []
-    for clip, y in tqdm(list(zip(test, inputs)), desc="DynamicHOI", unit="clip"):
-        cond = ClipCond(keypoints=keypoints(load_object(clip.object_name, cfg.root)))
+    for cond, y in tqdm(list(zip(conds, inputs)), desc="DynamicHOI", unit="clip"):
         refined.append(refine_clip(model, y, cond, diffusion))
         frames += y.num_frames
     fps = frames / (time.perf_counter() - t0)
@@ -114,7 +136,8 @@ def run(cfg: ReconstructConfig) -> int:
             "DynamicHOI": evaluate(refined, gts, layers, info)}
     out = Path(cfg.out)
     meta = {"dataset": cfg.dataset, "root": str(cfg.root or DEFAULT_ROOT), "checkpoint": ckpt.name,
-            "estimates": str(cfg.estimates) if cfg.estimates else f"simulated:{cfg.estimator_profile or 'dexycb'}"}
+            "estimates": str(cfg.estimates) if cfg.estimates else f"simulated:{cfg.estimator_profile or 'dexycb'}",
+            "features": None if feat_dir is None else str(feat_dir)}
     _write_source(out / "input", "input", "framewise estimates", inputs, meta)
     _write_source(out / "smoothing", "smoothing", "savitzky-golay", smoothed, {**meta, "window": window})
     _write_source(out / "dynamichoi", "dynamichoi", "DynamicHOI", refined, meta)

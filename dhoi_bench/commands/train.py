@@ -17,9 +17,11 @@ BUILTIN_DATA = Path(__file__).resolve().parents[2] / "data" / "synth"
 
 
 def build_pairs(cfg: TrainConfig):
-    """(pairs, clips): ClipPair per train clip (GT, estimate, object keypoints, image size)."""
+    """(pairs, clips): ClipPair per train clip (GT, estimate, object keypoints, image size, and the cached
+    features when `cfg.features` is set)."""
     from dhoi_bench.core.data.dexycb import DexYCB
     from dhoi_bench.core.estimators import SimulatedEstimator
+    from dhoi_bench.core.features import find_features, load_features
     from dhoi_bench.core.objects import keypoints
     from dhoi_bench.core.train import ClipPair
 
@@ -34,9 +36,10 @@ def build_pairs(cfg: TrainConfig):
         if clip.object_name not in kp_cache:
             kp_cache[clip.object_name] = keypoints(clip.object_mesh())
         hand_occ, obj_occ = estimators[0].occlusion(clip)
+        feats = None if cfg.features is None else load_features(find_features(cfg.features, clip.clip_id))[0]
         for est in estimators:
             pairs.append(ClipPair(clip.trajectory, est.estimate(clip, hand_occlusion=hand_occ, object_occlusion=obj_occ),
-                                  kp_cache[clip.object_name], (clip.width, clip.height)))
+                                  kp_cache[clip.object_name], (clip.width, clip.height), feats))
             clips.append(clip)
     return pairs, clips
 
