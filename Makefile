@@ -1,5 +1,5 @@
 # Two commands do all the set-up on a fresh machine:
-#   make demo   - create/reuse .venv, install, run the main job on the built-in data
+#   make demo   - create/reuse .venv, install, run the main job on the built-in data (synth, features, reconstruct)
 #   make test   - create/reuse .venv, install, run the test suite
 VENV ?= .venv
 PY := $(VENV)/bin/python
@@ -18,6 +18,7 @@ install: $(STAMP)
 
 demo: $(STAMP)
 	$(VENV)/bin/dhoi-bench data synth
+	$(VENV)/bin/dhoi-bench data features --dataset data/synth --subset test
 	$(VENV)/bin/dhoi-bench reconstruct
 
 test: $(STAMP)

@@ -25,12 +25,14 @@ from dhoi_bench.configs import ReconstructConfig, TrainConfig
 
 COLUMNS = ("mpjpe_mm", "pa_mpjpe_mm", "auc", "accel_mm_f2", "adds_auc10", "add_auc10", "deg5cm5_pct",
            "obj_accel_mm_f2")
-# name -> (table, TrainConfig changes against the shipped configuration, schedule: "full" or "short").
-# The module ablation keeps the shipped configuration (L_diff only) and its full schedule: its runs are cheap.
-# Every run with a physics term costs ~10x more per step (the batched dynamics per window), so the loss and
-# distribution ablations use the short schedule, and each compares against its own L_diff / full-loss run.
+# name -> (table, TrainConfig changes against the ablation base, schedule: "full" or "short").
+# The ablation base is the shipped recipe without visual grounding (no feature cache: grounding costs ~2.5x per
+# step); the module ablation keeps its full schedule: those runs are cheap. Every run with a physics term costs
+# ~15x more per step (the dynamics per window), so the loss and distribution ablations use the short schedule,
+# and each compares against its own L_diff / full-loss run.
 PHYS = dict(use_dyn=True, use_act=True)
 RUNS = {
+    "w/o grounding": ("module", dict(), "full"),
     "w/o geometric": ("module", dict(geometric=False), "full"),
     "w/o interaction": ("module", dict(interaction=False), "full"),
     "w/o output filter": ("module", dict(smooth_window=0), "full"),
@@ -46,6 +48,8 @@ RUNS = {
     "fixed nu=2": ("distribution", dict(PHYS, prior="student_t_fixed_nu", prior_nu=2.0), "short"),
 }
 NLL_NAME = {"L_diff + L_dyn + L_act": "full"}  # the fitted-nu Student-t run of the distribution table
+# Module runs other than "w/o grounding" lack grounding too (the base has none): their labels say so.
+LABEL = {n: f"w/o grounding, {n}" for n, (t, _, _) in RUNS.items() if t == "module" and n != "w/o grounding"}
 
 
 class _Shared:
@@ -134,7 +138,8 @@ def main() -> None:
     ap.add_argument("--runs", nargs="*", default=list(RUNS))
     ap.add_argument("--leaderboard", type=Path, default=Path("leaderboards"))
     args = ap.parse_args()
-    # The shipped recipe (scripts/train_default_model.py): TrainConfig defaults with L_diff only.
+    # The shipped recipe (scripts/train_default_model.py: TrainConfig defaults with L_diff only) without
+    # grounding (no features).
     base = TrainConfig(dataset=args.root, progress=False, use_dyn=False, use_act=False)
     shared = _Shared(base, args.root, args.out)
     shipped = _reconstruct(shared, None, args.out / "shipped")
@@ -142,22 +147,21 @@ def main() -> None:
     results = {name: _run(name, RUNS[name][1], steps[RUNS[name][2]], shared) for name in args.runs}
     nll = _prior_nll(args.root)
     rows = [("main", method, m, "") for method, m in shipped["rows"].items()]
-    rows.append(("module", "DynamicHOI (shipped)", shipped["rows"]["DynamicHOI"], ""))
+    rows.append(("module", "DynamicHOI (shipped, all modules)", shipped["rows"]["DynamicHOI"], ""))
     for name in args.runs:
         table, _, sched = RUNS[name]
         m = results[name]["rows"]["DynamicHOI"]
-        label = f"DynamicHOI {name} ({steps[sched]} steps)"
+        label = f"DynamicHOI {LABEL.get(name, name)} ({steps[sched]} steps)"
         if name in NLL_NAME:
             rows.append(("distribution", f"DynamicHOI Student-t, fitted nu ({steps[sched]} steps)", m,
                          f"{nll[NLL_NAME[name]]:.3f}"))
         rows.append((table, label, m, f"{nll[name]:.3f}" if name in nll else ""))
     prov = (f"commit {_commit()}, built-in test split of {args.root} ({shipped['clips']} clips), simulated `dexycb` "
             f"estimates (seed 0), training seed {base.seed}, batch {base.batch_size}, window {base.window}; main "
-            f"table: the shipped checkpoint ({base.steps} steps, L_diff only); module ablation: the shipped "
-            f"configuration minus one module, {base.steps} steps; loss and distribution ablations: {args.steps} "
-            "steps each (physics terms cost ~10x per step). Visual "
-            "grounding is off in every run (training reads no cached features), so the module ablation has no "
-            "`w/o grounding` row.")
+            f"table: the shipped checkpoint ({base.steps} steps, L_diff only, visual grounding on the default "
+            f"encoder's cached features); every ablation run trains without grounding (`w/o grounding` is their "
+            f"common base); module ablation: {base.steps} steps; loss and distribution ablations: {args.steps} "
+            "steps each (physics terms cost ~15x per step).")
     args.leaderboard.mkdir(parents=True, exist_ok=True)
     lines = ["# Reconstruction on the built-in data (DexYCB layout, s0 test split)", "", prov, "",
              "`.venv/bin/python benchmarks/reconstruction_tables.py` regenerates these tables.", ""]

@@ -1,10 +1,13 @@
 """Train the shipped DynamicHOI checkpoint `core/assets/dynamichoi_default.pt` on the default built-in dataset.
 
     .venv/bin/dhoi-bench data synth                       # the default built-in dataset (data/synth)
+    .venv/bin/dhoi-bench data features --dataset data/synth   # default-encoder feature cache (data/synth/features)
     .venv/bin/python scripts/train_default_model.py       # trains runs/default, writes the asset
 
 Runs `dhoi-bench train` with the `TrainConfig` defaults (simulated `dexycb` estimates, 4 estimate draws per clip,
-Savitzky-Golay output filter, 2000 steps) but, unless `--physics` is given, with L_diff alone: with the physics
+Savitzky-Golay output filter, 2000 steps) and visual grounding on the cached default-encoder features
+(`--features`; `--features none` trains without grounding), but, unless `--physics` is given, with L_diff alone:
+with the physics
 terms at their default weights L_diff plateaued at ~0.62 (mean over steps 750-1000) against ~0.20 without them on
 the built-in data, and the shipped model should be the best one measured (the loss ablation in
 `leaderboards/reconstruction_ablations_synth.md` reports both). Resumable like any training run; then writes the inference
@@ -34,8 +37,11 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=TrainConfig().steps)
     ap.add_argument("--asset", type=Path, default=ASSET)
     ap.add_argument("--physics", action="store_true", help="train with L_diff + L_dyn + L_act (TrainConfig weights)")
+    ap.add_argument("--features", default="data/synth/features",
+                    help="feature cache (`dhoi-bench data features`) for visual grounding; 'none' = no grounding")
     args = ap.parse_args()
-    cfg = replace(TrainConfig(), dataset=args.dataset, out=args.out, steps=args.steps,
+    features = None if args.features.lower() == "none" else Path(args.features)
+    cfg = replace(TrainConfig(), dataset=args.dataset, out=args.out, steps=args.steps, features=features,
                   use_dyn=args.physics, use_act=args.physics)
     train(cfg)
     write_asset(args.out / CKPT_NAME, args.asset)

@@ -70,3 +70,16 @@ def test_grounding_checkpoint_needs_and_reads_features(tiny_split, tmp_path):
     assert main(args) == 2  # trained with grounding, and ROOT/features does not exist: a clear error
     assert main(args + ["--features", str(feats)]) == 0
     assert json.loads((tmp_path / "rec" / "metrics.json").read_text())["features"] == str(feats)
+
+
+def test_shipped_checkpoint_grounds_on_the_default_encoder():
+    """The asset `dhoi-bench reconstruct` loads: inference-only, trained with grounding on the default encoder's
+    features (so `make demo` caches those), and its config names no machine-specific path."""
+    from dhoi_bench.commands.reconstruct import DEFAULT_CHECKPOINT
+    from dhoi_bench.core.features import DefaultEncoder
+    from dhoi_bench.core.train import load_checkpoint
+
+    ck = load_checkpoint(DEFAULT_CHECKPOINT)
+    assert "optimizer" not in ck and ck["step"] == ck["config"]["steps"]
+    assert ck["model_config"]["grounding"] and ck["model_config"]["feature_dim"] == DefaultEncoder().dim
+    assert ck["config"]["features"] and not any(str(v).startswith("/") for v in ck["config"].values())
