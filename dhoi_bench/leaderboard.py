@@ -135,12 +135,18 @@ def _metric_columns(methods: dict[str, dict[str, float]]) -> list[tuple[str, str
     present = {k for m in methods.values() for k in m}
     cols = [(k, label) for k, label in TABLE_COLUMNS if k in present]
     known = {k for k, _ in TABLE_COLUMNS}
-    return cols + [(k, k) for k in sorted(present - known)]
+    return cols + [(k, EXTRA_LABELS.get(k, k)) for k in sorted(present - known)]
+
+
+# Labels of metric keys that `evaluate` returns beyond the `reconstruct` table's columns.
+EXTRA_LABELS = {"adds_auc30": "ADD-S@0.3 [%]", "add_auc30": "ADD@0.3 [%]", "frames": "frames"}
 
 
 def _fmt_metric(key: str, value: float | None) -> str:
     if value is None:
         return "-"
+    if key == "frames":
+        return f"{value:.0f}"
     return f"{value:.3f}" if key in ("auc", "f5", "f15") else f"{value:.2f}"
 
 
