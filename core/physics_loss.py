@@ -135,13 +135,19 @@ def fit_physics_stats(states: list[torch.Tensor], contexts: list[PhysicsContext]
 
 
 def physics_terms(x_pred: torch.Tensor, x_gt: torch.Tensor, contexts: list[PhysicsContext], contact_gt: torch.Tensor,
-                  stats: PhysicsStats, use_dyn: bool = True, use_act: bool = True) -> dict[str, torch.Tensor]:
-    """L_dyn and L_act averaged over the batch. x_pred, x_gt (B, T, D); contact_gt (B, T) bool."""
+                  stats: PhysicsStats, use_dyn: bool = True, use_act: bool = True,
+                  gt_dynamics: list[dict[str, torch.Tensor]] | None = None) -> dict[str, torch.Tensor]:
+    """L_dyn and L_act averaged over the batch. x_pred, x_gt (B, T, D); contact_gt (B, T) bool.
+    `gt_dynamics`: `clip_dynamics` of each x_gt[b] computed before (a training window's GT never changes, see
+    `dhoi_bench.core.train.make_physics_fn`); None = computed here."""
     l_d, l_a = [], []
     for b, ctx in enumerate(contexts):
         pred = clip_dynamics(x_pred[b], ctx)
-        with torch.no_grad():
-            gt = clip_dynamics(x_gt[b], ctx)
+        if gt_dynamics is not None:
+            gt = gt_dynamics[b]
+        else:
+            with torch.no_grad():
+                gt = clip_dynamics(x_gt[b], ctx)
         if use_dyn:
             l_d.append(l_dyn(pred["tau"], gt["tau"], pred["wrench"], gt["wrench"], stats.tau_scale, stats.w_scale))
         if use_act:

@@ -168,13 +168,30 @@ def make_physics_fn(contexts: Sequence[Any], stats: Any, use_dyn: bool = True, u
                     terms: Callable | None = None) -> PhysicsFn:
     """Adapter from `dhoi_bench.core.physics_loss.physics_terms(x_pred, x_gt, contexts, contact_gt, stats,
     use_dyn, use_act)` to a `PhysicsFn`: `contexts[i]` is the PhysicsContext of `WindowDataset.pairs[i]`.
-    Physics is evaluated in float64 (the dynamics' precision) and returned in the prediction's dtype."""
+    Physics is evaluated in float64 (the dynamics' precision) and returned in the prediction's dtype. The GT
+    dynamics of each window (clip, start) are computed once and kept (a window's GT never changes): about a
+    fifth of a physics step saved."""
     if terms is None:
-        from dhoi_bench.core.physics_loss import physics_terms as terms
+        from dhoi_bench.core.physics_loss import clip_dynamics, physics_terms as terms
+    else:
+        clip_dynamics = None
+    cache: dict[tuple[int, int], dict[str, torch.Tensor]] = {}
+
+    def gt_of(x_gt, c: int, s: int, ctx):
+        if (c, s) not in cache:
+            with torch.no_grad():
+                cache[(c, s)] = {k: v.detach() for k, v in clip_dynamics(x_gt, ctx).items()}
+        return cache[(c, s)]
 
     def fn(x_pred, x_gt, batch):
-        ctx = [contexts[int(c)] for c in batch["clip"]]
-        out = terms(x_pred.double(), x_gt.double(), ctx, batch["contact"], stats, use_dyn=use_dyn, use_act=use_act)
+        ids = [int(c) for c in batch["clip"]]
+        ctx = [contexts[c] for c in ids]
+        kw = {}
+        if clip_dynamics is not None:
+            starts = [int(s) for s in batch["start"]]
+            kw["gt_dynamics"] = [gt_of(x_gt[b].double(), c, s, ctx[b]) for b, (c, s) in enumerate(zip(ids, starts))]
+        out = terms(x_pred.double(), x_gt.double(), ctx, batch["contact"], stats, use_dyn=use_dyn, use_act=use_act,
+                    **kw)
         return {k: v.to(x_pred.dtype) for k, v in out.items()}
     return fn
 

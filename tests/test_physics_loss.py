@@ -54,3 +54,18 @@ def test_losses_zero_on_gt_positive_on_noise_and_differentiable(batch):
     assert terms["l_dyn"].item() > 0 and torch.isfinite(terms["l_act"])
     (terms["l_dyn"] + terms["l_act"]).backward()
     assert torch.isfinite(noisy.grad).all() and noisy.grad.abs().sum() > 0
+
+
+def test_cached_gt_dynamics_give_the_same_losses(batch):
+    from dhoi_bench.core.train import make_physics_fn
+
+    trajs, ctxs, x, contact = batch
+    stats = fit_physics_stats(list(x), ctxs, list(contact))
+    noisy = x + 0.01 * torch.randn(x.shape, generator=torch.Generator().manual_seed(0), dtype=x.dtype)
+    direct = physics_terms(noisy, x, ctxs, contact, stats)
+    fn = make_physics_fn(ctxs, stats)
+    b = {"clip": torch.arange(len(ctxs)), "start": torch.zeros(len(ctxs), dtype=torch.long), "contact": contact}
+    for _ in range(2):  # the second call reads the GT dynamics from the cache
+        out = fn(noisy, x, b)
+        for k in ("l_dyn", "l_act"):
+            torch.testing.assert_close(out[k], direct[k], rtol=1e-12, atol=0)
