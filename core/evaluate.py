@@ -54,7 +54,8 @@ def evaluate(preds: list[HOITrajectory], gts: list[HOITrajectory], layers: dict,
         {column: value} with the units in the names: mpjpe_mm (root-relative), pa_mpjpe_mm, auc (PCK 0-50 mm),
         accel_mm_f2 [mm/frame^2], pa_v_mm, f5, f15, adds_auc10 / add_auc10 / adds_auc30 [%], d01_pct [%]
         (ADD for asymmetric, ADD-S for symmetric objects below 10% of the diameter), deg5cm5_pct [%],
-        obj_accel_mm_f2 [mm/frame^2, on model points], frames.
+        obj_accel_mm_f2 [mm/frame^2, on model points], ho_offset_mm (wrist relative to the object, see
+        `metrics.hand_object_offset_error_per_frame`), frames.
     """
     if len(preds) != len(gts):
         raise ValidationError(f"evaluate: {len(preds)} predictions for {len(gts)} ground-truth clips")
@@ -77,6 +78,7 @@ def evaluate(preds: list[HOITrajectory], gts: list[HOITrajectory], layers: dict,
         pool.add("adds", adds)
         pool.add("add", add)
         pool.add("d01", M.below_diameter_fraction_per_frame(adds if sym else add, diam))
+        pool.add("ho", M.hand_object_offset_error_per_frame(jp[:, 0], pred.obj_trans, jg[:, 0], gt.obj_trans))
         pool.add("5d5", M.five_deg_five_cm_per_frame(pred.obj_rotmat, pred.obj_trans, gt.obj_rotmat, gt.obj_trans))
         if gt.num_frames >= 3:
             pool.add("oacc", M.object_accel_error_per_frame(pred.obj_rotmat, pred.obj_trans, gt.obj_rotmat,
@@ -96,6 +98,7 @@ def evaluate(preds: list[HOITrajectory], gts: list[HOITrajectory], layers: dict,
         "d01_pct": 100 * pool.cat("d01").mean(),
         "deg5cm5_pct": 100 * pool.cat("5d5").mean(),
         "obj_accel_mm_f2": 1000 * pool.cat("oacc").mean(),
+        "ho_offset_mm": 1000 * pool.cat("ho").mean(),
         "frames": float(len(pool.cat("mpjpe"))),
     }
 

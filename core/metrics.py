@@ -44,7 +44,8 @@ __all__ = [
     "accel_error_per_frame", "w_mpjpe_per_frame", "wa_mpjpe_per_frame", "rte_per_sequence",
     "pose_points", "add_per_frame", "adds_per_frame", "add_or_adds_per_frame", "accuracy_auc",
     "below_diameter_fraction_per_frame", "rotation_error_rad", "translation_error",
-    "five_deg_five_cm_per_frame", "object_accel_error_per_frame", "success_per_episode",
+    "five_deg_five_cm_per_frame", "object_accel_error_per_frame", "hand_object_offset_error_per_frame",
+    "success_per_episode",
     "hand_metrics", "object_metrics", "policy_metrics",
 ]
 
@@ -406,6 +407,21 @@ def object_accel_error_per_frame(
     """
     Rp, tp, Rg, tg = _poses(pred_R, pred_t, gt_R, gt_t)
     return accel_error_per_frame(pose_points(Rp, tp, model_points), pose_points(Rg, tg, model_points))
+
+
+def hand_object_offset_error_per_frame(pred_wrist: Any, pred_obj_t: Any, gt_wrist: Any, gt_obj_t: Any) -> np.ndarray:
+    """Hand-object offset error (...,) [m]: |(w - t) - (w* - t*)| of the wrist position w (..., 3) relative to the
+    object translation t (..., 3), predicted against GT.
+
+    Not one of the paper's metrics: it is the quantity a grasp depends on (a retargeted reference whose hand sits
+    centimetres away from its object misses it, however good the root-relative MPJPE and the ADD-S are), so the
+    suite reports it beside them. Invariant to a translation shared by hand and object (e.g. a depth error).
+    """
+    wp, tp, wg, tg = (np.asarray(a, dtype=np.float64) for a in (pred_wrist, pred_obj_t, gt_wrist, gt_obj_t))
+    for name, a in (("pred_wrist", wp), ("pred_obj_t", tp), ("gt_wrist", wg), ("gt_obj_t", tg)):
+        if a.shape != wp.shape or a.shape[-1:] != (3,):
+            raise ShapeError(f"hand_object_offset_error_per_frame: {name} {a.shape}, expected {wp.shape} (..., 3)")
+    return np.linalg.norm((wp - tp) - (wg - tg), axis=-1)
 
 
 # ------------------------------------------------------------------------------------------------------ policy

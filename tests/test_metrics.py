@@ -360,3 +360,16 @@ def test_errors_name_the_problem():
         M.accel_error_per_frame(gt, gt)
     with pytest.raises(ShapeError):
         M.add_per_frame(np.eye(3), np.zeros(3), np.eye(3), np.zeros(3), np.zeros((5, 2)))
+
+
+def test_hand_object_offset_error_hand_computed():
+    wg = np.array([[0.0, 0.0, 0.5], [0.1, 0.0, 0.5]])
+    tg = np.array([[0.05, 0.0, 0.5], [0.15, 0.0, 0.5]])
+    # a depth error shared by hand and object leaves the offset intact: zero error
+    shift = np.array([0.0, 0.0, 0.2])
+    np.testing.assert_allclose(M.hand_object_offset_error_per_frame(wg + shift, tg + shift, wg, tg), 0.0, atol=1e-15)
+    # the hand 3 cm and 4 cm off along two axes, the object exact: 5 cm
+    wp = wg + np.array([0.03, 0.04, 0.0])
+    np.testing.assert_allclose(M.hand_object_offset_error_per_frame(wp, tg, wg, tg), [0.05, 0.05])
+    with pytest.raises(ShapeError):
+        M.hand_object_offset_error_per_frame(wp[:, :2], tg, wg, tg)

@@ -22,7 +22,8 @@ DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "core" / "assets" / "
 TABLE_COLUMNS = (("mpjpe_mm", "MPJPE [mm]"), ("pa_mpjpe_mm", "PA-MPJPE [mm]"), ("auc", "AUC"),
                  ("accel_mm_f2", "ACCEL [mm/f^2]"), ("pa_v_mm", "PA-V [mm]"), ("f5", "F@5"), ("f15", "F@15"),
                  ("adds_auc10", "ADD-S@0.1 [%]"), ("add_auc10", "ADD@0.1 [%]"), ("d01_pct", "0.1d [%]"),
-                 ("deg5cm5_pct", "5deg5cm [%]"), ("obj_accel_mm_f2", "Obj ACCEL [mm/f^2]"))
+                 ("deg5cm5_pct", "5deg5cm [%]"), ("obj_accel_mm_f2", "Obj ACCEL [mm/f^2]"),
+                 ("ho_offset_mm", "H-O offset [mm]"))
 
 
 def _checkpoint_path(cfg: ReconstructConfig) -> Path:
