@@ -17,9 +17,9 @@ Outputs under `--out` (default `leaderboards/`):
   mode, budget) run given more than once counts once (its last row in file order). The mean column averages,
   per seed, the success over all the table's tasks, then gives mean +- std over the seeds that have every task
   ("-" if none). The CSV is in long form (one line per table cell, numbers unrounded to 4 decimals).
-- `policy_vs_mpjpe.png`: mean SR@10 against the source's hand MPJPE (gt = 0 mm; input/smoothing/dynamichoi from
-  the reconstruction rows of dataset "synth", else the first dataset by name), one line per (mode, budget);
-  needs matplotlib (skipped with a message otherwise).
+- `policy_vs_mpjpe.png`: mean SR@10 against the source's hand MPJPE and, when the results report it, its
+  hand-object offset (gt = 0 mm; input/smoothing/dynamichoi from the reconstruction rows of dataset "synth", else
+  the first dataset by name), one line per (mode, budget); needs matplotlib (skipped with a message otherwise).
 
 Regenerating from the same results gives byte-identical tables: rows and columns are sorted by fixed keys and
 every number has a fixed format.
@@ -247,17 +247,28 @@ def policy_tables(rows: list[dict[str, Any]], out: Path) -> list[Path]:
     return written
 
 
-def source_mpjpe(recon: dict[str, dict[str, dict[str, float]]]) -> dict[str, float]:
-    """Hand MPJPE [mm] per trajectory source (gt = 0) from the "synth" dataset (else the first by name)."""
+def source_metric(recon: dict[str, dict[str, dict[str, float]]], key: str = "mpjpe_mm") -> dict[str, float]:
+    """Reconstruction metric `key` per trajectory source (gt = 0) from the "synth" dataset (else the first by
+    name)."""
     out = {"gt": 0.0}
     if not recon:
         return out
     dataset = "synth" if "synth" in recon else sorted(recon)[0]
     for method, metrics in sorted(recon[dataset].items()):
         src = method_source(method)
-        if src is not None and "mpjpe_mm" in metrics:
-            out[src] = metrics["mpjpe_mm"]
+        if src is not None and key in metrics:
+            out[src] = metrics[key]
     return out
+
+
+def source_mpjpe(recon: dict[str, dict[str, dict[str, float]]]) -> dict[str, float]:
+    """Hand MPJPE [mm] per trajectory source (gt = 0)."""
+    return source_metric(recon, "mpjpe_mm")
+
+
+# x axes of the success plot: (metric key, label); a panel is drawn when some estimate source has the metric.
+PLOT_AXES = (("mpjpe_mm", "hand MPJPE of the reference source [mm]"),
+             ("ho_offset_mm", "hand-object offset of the reference source [mm]"))
 
 
 def success_plot(rows: list[dict[str, Any]], recon, out: Path) -> Path | None:
@@ -269,20 +280,23 @@ def success_plot(rows: list[dict[str, Any]], recon, out: Path) -> Path | None:
     except ImportError:
         print("leaderboard: matplotlib is not installed; skipped policy_vs_mpjpe.png (`pip install matplotlib`)")
         return None
-    mpjpe = source_mpjpe(recon)
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    for (mode, steps), g in aggregate_policy(rows, "sr10").items():
-        pts = sorted((mpjpe[s], g["cells"][(s, "mean")][0], s) for s in g["sources"]
-                     if s in mpjpe and (s, "mean") in g["cells"])
-        if pts:
-            ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=f"{mode}, {steps} steps")
-            for x, y, s in pts:
-                ax.annotate(s, (x, y), textcoords="offset points", xytext=(3, 3), fontsize=8)
-    ax.set_xlabel("hand MPJPE of the reference source [mm]")
-    ax.set_ylabel("policy SR@10 [%] (mean over tasks)")
-    ax.set_ylim(-5, 105)
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=8)
+    axes_def = [(k, label) for k, label in PLOT_AXES if k == "mpjpe_mm" or len(source_metric(recon, k)) > 1]
+    fig, axes = plt.subplots(1, len(axes_def), figsize=(5 * len(axes_def), 3.5), squeeze=False)
+    groups = aggregate_policy(rows, "sr10")
+    for ax, (key, label) in zip(axes[0], axes_def):
+        xs = source_metric(recon, key)
+        for (mode, steps), g in groups.items():
+            pts = sorted((xs[s], g["cells"][(s, "mean")][0], s) for s in g["sources"]
+                         if s in xs and (s, "mean") in g["cells"])
+            if pts:
+                ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=f"{mode}, {steps} steps")
+                for x, y, s in pts:
+                    ax.annotate(s, (x, y), textcoords="offset points", xytext=(3, 3), fontsize=8)
+        ax.set_xlabel(label)
+        ax.set_ylabel("policy SR@10 [%] (mean over tasks)")
+        ax.set_ylim(-5, 105)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
     fig.tight_layout()
     path = out / "policy_vs_mpjpe.png"
     buf = io.BytesIO()
