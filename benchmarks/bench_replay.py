@@ -23,7 +23,7 @@ import numpy as np
 
 warnings.filterwarnings("ignore", message=".*reward functions were updated.*")
 
-from dhoi_bench.envs.tasks import TASKS  # noqa: E402
+from dhoi_bench.envs.tasks import TASKS, load_reference  # noqa: E402
 from dhoi_bench.rl import evaluate_policy, resolve_source  # noqa: E402
 
 
@@ -49,8 +49,10 @@ def main() -> None:
         path = resolve_source(source)
         for task in args.tasks:
             r = evaluate_policy(lambda obs: zero, task, path, "residual", args.episodes)
+            R0 = load_reference(task, path).object_pose[0, :3, :3]
             rows.append({"source": source, "task": task, "sr10": r["sr10"], "sr5": r["sr5"], "sr3": r["sr3"],
-                         "median_object_to_goal_m": float(np.median(r["object_to_goal"]))})
+                         "median_object_to_goal_m": float(np.median(r["object_to_goal"])),
+                         "start_tilt_deg": float(np.degrees(np.arccos(np.clip(R0[2, 2], -1.0, 1.0))))})
             print(f"{source:12s} {task:30s} SR@10 {100 * r['sr10']:5.1f}  SR@5 {100 * r['sr5']:5.1f}  "
                   f"median distance {rows[-1]['median_object_to_goal_m']:.3f} m", flush=True)
 
@@ -63,6 +65,12 @@ def main() -> None:
     for source in args.sources:
         vals = [100 * r["sr10"] for r in rows if r["source"] == source]
         lines.append(f"| {source} | " + " | ".join(f"{v:.0f}" for v in vals) + f" | {np.mean(vals):.1f} |")
+    lines += ["", "Tilt of the object's start pose in each reference [deg] (angle between the object frame's z axis "
+              "and the vertical; the built-in objects rest upright, so GT is 0): the episode starts the object "
+              "there.", "", "| source | " + " | ".join(short) + " | mean |", "|---" + "|---:" * (len(short) + 1) + "|"]
+    for source in args.sources:
+        vals = [r["start_tilt_deg"] for r in rows if r["source"] == source]
+        lines.append(f"| {source} | " + " | ".join(f"{v:.1f}" for v in vals) + f" | {np.mean(vals):.1f} |")
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "replay_synth.md").write_text("\n".join(lines) + "\n")
     with open(args.out / "replay_synth.csv", "w", newline="") as f:
