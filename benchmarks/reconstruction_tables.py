@@ -17,11 +17,11 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import subprocess
 from dataclasses import replace
 from pathlib import Path
 
 from dhoi_bench.configs import ReconstructConfig, TrainConfig
+from dhoi_bench.rl import git_commit
 
 COLUMNS = ("mpjpe_mm", "pa_mpjpe_mm", "auc", "accel_mm_f2", "adds_auc10", "add_auc10", "deg5cm5_pct",
            "obj_accel_mm_f2")
@@ -156,7 +156,7 @@ def main() -> None:
             rows.append(("distribution", f"DynamicHOI Student-t, fitted nu ({steps[sched]} steps)", m,
                          f"{nll[NLL_NAME[name]]:.3f}"))
         rows.append((table, label, m, f"{nll[name]:.3f}" if name in nll else ""))
-    prov = (f"commit {_commit()}, built-in test split of {args.root} ({shipped['clips']} clips), simulated `dexycb` "
+    prov = (f"commit {git_commit()[:7]}, built-in test split of {args.root} ({shipped['clips']} clips), simulated `dexycb` "
             f"estimates (seed 0), training seed {base.seed}, batch {base.batch_size}, window {base.window}; main "
             f"table: the shipped checkpoint ({base.steps} steps, L_diff only, visual grounding on the default "
             f"encoder's cached features); every ablation run trains without grounding (`w/o grounding` is their "
