@@ -15,14 +15,14 @@ import mujoco
 import numpy as np
 import torch
 
-from dhoi_bench.core.dynamics import MANO_PARENTS, HandDynamics
+from dhoi_bench.core.physics.dynamics import MANO_PARENTS, HandDynamics
 
 OUT = Path(__file__).resolve().parents[1] / "leaderboards" / "perf_dynamics.md"
 
 
 def make_model() -> tuple[HandDynamics, str]:
     try:
-        from dhoi_bench.core.mano import ManoLayer, load_mano
+        from dhoi_bench.core.hand.mano import ManoLayer, load_mano
         return HandDynamics.from_mano(ManoLayer(load_mano()), torch.zeros(10)), "bundled MANO hand (from_mano)"
     except Exception as exc:  # noqa: BLE001 - fall back to a synthetic model of the same tree
         rng = np.random.default_rng(0)

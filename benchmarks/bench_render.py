@@ -2,10 +2,10 @@
 
 Usage: ``python benchmarks/bench_render.py [--frames N] [--out leaderboards/perf_render.md]``
 
-Scene: the posed hand (MANO if `dhoi_bench.core.mano` is importable, else a 778-vertex stand-in of the same size)
-holding the procedural mug (`dhoi_bench.core.objects`, else an icosphere) 0.45 m in front of a DexYCB-like
+Scene: the posed hand (MANO if `dhoi_bench.core.hand.mano` is importable, else a 778-vertex stand-in of the same size)
+holding the procedural mug (`dhoi_bench.core.world.objects`, else an icosphere) 0.45 m in front of a DexYCB-like
 camera (fx = fy = 616 px scaled to the image size). Renderers:
-- numpy: `dhoi_bench.core.render.render_frame` (rgb + seg + depth in one call);
+- numpy: `dhoi_bench.core.world.render.render_frame` (rgb + seg + depth in one call);
 - mujoco: MuJoCo offscreen (`MUJOCO_GL`, default egl) with per-frame mesh upload (`mjr_uploadMesh`) and three
   passes (rgb, depth, segmentation), the same intrinsics via camera `sensor_size`/`focal_pixel`/`principal_pixel`.
 The MuJoCo candidate runs in a child process so that a missing GL library cannot take the benchmark down.
@@ -32,7 +32,7 @@ def scene() -> tuple[list[tuple[np.ndarray, np.ndarray, np.ndarray, int]], str]:
 
     try:
         import torch
-        from dhoi_bench.core.mano import ManoLayer, load_mano
+        from dhoi_bench.core.hand.mano import ManoLayer, load_mano
 
         model = load_mano()
         layer = ManoLayer(model)
@@ -48,7 +48,7 @@ def scene() -> tuple[list[tuple[np.ndarray, np.ndarray, np.ndarray, int]], str]:
         hand_desc = f"hand stand-in ellipsoid ({len(hand_v)} v / {len(hand_f)} f)"
     hand_v = hand_v - hand_v.mean(axis=0) + [-0.04, 0.0, 0.45]
     try:
-        from dhoi_bench.core.objects import procedural_mesh
+        from dhoi_bench.core.world.objects import procedural_mesh
 
         mug = procedural_mesh("025_mug")
         obj_desc = "procedural 025_mug"
@@ -67,7 +67,7 @@ def camera(width: int, height: int) -> np.ndarray:
 
 
 def bench_numpy(frames: int) -> dict[str, float]:
-    from dhoi_bench.core.render import RenderMesh, render_frame
+    from dhoi_bench.core.world.render import RenderMesh, render_frame
 
     meshes, _ = scene()
     result = {}
@@ -164,7 +164,7 @@ def main() -> None:
 
     _, desc = scene()
     fps_np = bench_numpy(args.frames)
-    rows = [("numpy z-buffer (`core/render.py`)", fps_np, "ok")]
+    rows = [("numpy z-buffer (`core/world/render.py`)", fps_np, "ok")]
     for gl in ("egl", "osmesa"):
         fps_mj, status = run_mujoco_child(args.frames, gl)
         rows.append((f"MuJoCo offscreen, MUJOCO_GL={gl} ({gl_renderer_name(gl)})", fps_mj, status))

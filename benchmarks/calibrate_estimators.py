@@ -3,7 +3,7 @@
 Generates the s0 test sequences of `SynthConfig(subjects=S, sequences=5, num_cameras=2, 160x120)` (subjects >= 2,
 index % 5 == 4), writes them rendered (so occlusion comes from the segmentation) in the DexYCB layout, reads them
 with `DexYCB(..., subset="all")` (only test sequences are written, so every clip is a test clip), runs each
-profile with several seeds and scores with `dhoi_bench.core.metrics` (`estimators.calibration_metrics`).
+profile with several seeds and scores with `dhoi_bench.core.eval.metrics` (`dhoi_bench.core.eval.calibration`).
 
     .venv/bin/python benchmarks/calibrate_estimators.py [--subjects 10] [--seeds 0 1 2 3] [--root DIR]
 
@@ -34,8 +34,8 @@ def build_test_split(root: Path, subjects: int, render: bool = True):
     """Write the s0 test sequences of the built-in world under `root`; return (clips, hand layers)."""
     from dhoi_bench.core.data.dexycb import DexYCB
     from dhoi_bench.core.data.dexycb_writer import write_sequence
-    from dhoi_bench.core.mano import ManoLayer, load_mano
-    from dhoi_bench.core.synth import SynthConfig, make_camera_rig, make_sequence_or_fallback, object_assignment
+    from dhoi_bench.core.hand.mano import ManoLayer, load_mano
+    from dhoi_bench.core.world.synth import SynthConfig, make_camera_rig, make_sequence_or_fallback, object_assignment
     cfg = SynthConfig(subjects=subjects, sequences=5, num_cameras=2, width=160, height=120)
     layers = {s: ManoLayer(load_mano(None, side=s)).double() for s in ("right", "left")}
     if not (root / "manifest.json").is_file():
@@ -48,7 +48,8 @@ def build_test_split(root: Path, subjects: int, render: bool = True):
 
 
 def main() -> None:
-    from dhoi_bench.core.estimators import PROFILES, SimulatedEstimator, calibration_metrics
+    from dhoi_bench.core.eval.calibration import calibration_metrics
+    from dhoi_bench.core.inputs.estimators import PROFILES, SimulatedEstimator
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--subjects", type=int, default=10)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3])

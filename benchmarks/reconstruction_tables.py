@@ -61,13 +61,13 @@ class _Shared:
 
     def pairs(self):
         if self._pairs is None:
-            from dhoi_bench.commands.train import build_pairs
+            from dhoi_bench.training import build_pairs
             self._pairs = build_pairs(self.base)
         return self._pairs
 
     def estimates(self) -> Path:
         from dhoi_bench.core.data.dexycb import DexYCB
-        from dhoi_bench.core.estimators import write_estimates
+        from dhoi_bench.core.inputs.estimators import write_estimates
 
         path = self.out / "estimates"
         if not (path / "source.json").is_file():
@@ -77,7 +77,7 @@ class _Shared:
 
 
 def _reconstruct(shared: _Shared, checkpoint: Path | None, run_dir: Path) -> dict:
-    from dhoi_bench.commands.reconstruct import run as reconstruct
+    from dhoi_bench.reconstruct import reconstruct
 
     metrics = run_dir / "rec" / "metrics.json"
     if not metrics.is_file():
@@ -87,8 +87,8 @@ def _reconstruct(shared: _Shared, checkpoint: Path | None, run_dir: Path) -> dic
 
 
 def _run(name: str, changes: dict, steps: int, shared: _Shared) -> dict:
-    from dhoi_bench.commands.train import build_physics
-    from dhoi_bench.core.train import WindowDataset, train
+    from dhoi_bench.training import build_physics
+    from dhoi_bench.core.model.train import WindowDataset, train
 
     run_dir = shared.out / name.replace(" ", "_").replace("/", "").replace("=", "")
     if not (run_dir / "rec" / "metrics.json").is_file():
@@ -104,10 +104,10 @@ def _prior_nll(root: Path) -> dict[str, float]:
     import torch
 
     from dhoi_bench.core.data.dexycb import DexYCB
-    from dhoi_bench.core.mano import ManoLayer, load_mano
-    from dhoi_bench.core.objects import get_spec
-    from dhoi_bench.core.physics_loss import clip_dynamics, make_context
-    from dhoi_bench.core.prior import PriorConfig, fit_prior
+    from dhoi_bench.core.hand.mano import ManoLayer, load_mano
+    from dhoi_bench.core.world.objects import get_spec
+    from dhoi_bench.core.physics.physics_loss import clip_dynamics, make_context
+    from dhoi_bench.core.physics.prior import PriorConfig, fit_prior
     from dhoi_bench.core.state import trajectory_to_state
 
     layers = {s: ManoLayer(load_mano(None, s)) for s in ("right", "left")}

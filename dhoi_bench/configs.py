@@ -107,12 +107,12 @@ class TrainConfig:
     grounding: bool = _help("visual grounding (module ablation; needs features)", default=True)
     interaction: bool = _help("hand-object interaction attention (module ablation)", default=True)
     smooth_window: int = _help("Savitzky-Golay output filter of the network [frames, odd; 0 = off]; see "
-                               "core/model.py", default=11)
+                               "core/model/network.py", default=11)
     width: int = _help("token width", default=128)
     layers: int = _help("attention layers per stage", default=2)
     heads: int = _help("attention heads", default=4)
     diffusion_steps: int = _help("diffusion steps N", default=4)
-    kappa: float = _help("diffusion noise magnitude kappa (state units, see core/diffusion.py)", default=0.25)
+    kappa: float = _help("diffusion noise magnitude kappa (state units, see core/model/diffusion.py)", default=0.25)
 
     def __post_init__(self) -> None:
         for name in ("window", "stride", "batch_size", "steps", "ckpt_every", "log_every", "width", "layers",

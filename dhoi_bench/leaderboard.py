@@ -130,7 +130,7 @@ def _write(path: Path, text: str) -> Path:
 
 # ---------------------------------------------------------------------------------------- reconstruction
 def _metric_columns(methods: dict[str, dict[str, float]]) -> list[tuple[str, str]]:
-    from dhoi_bench.commands.reconstruct import TABLE_COLUMNS
+    from dhoi_bench.reconstruct import TABLE_COLUMNS
 
     present = {k for m in methods.values() for k in m}
     cols = [(k, label) for k, label in TABLE_COLUMNS if k in present]

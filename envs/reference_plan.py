@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from dhoi_bench.retarget import constants as C
+import dhoi_bench.retarget.constants as C
 
 ARM_SLIDES = slice(0, 3)
 ARM_HINGES = slice(3, 6)

@@ -16,7 +16,7 @@ import numpy as np
 from dhoi_bench.core.errors import NotAvailableError, ValidationError
 from dhoi_bench.envs.reference_plan import ForearmRest, Plan, closing_direction, make_plan
 from dhoi_bench.envs.scene import N_SUBSTEPS, Scene, SceneConfig, build_scene
-from dhoi_bench.retarget import constants as C
+import dhoi_bench.retarget.constants as C
 from dhoi_bench.retarget.reference import RobotReference
 
 REWARD_TERMS: tuple[str, ...] = ("reward_approach", "reward_contact", "reward_object", "reward_lift", "reward_tips")

@@ -35,8 +35,8 @@ import numpy as np
 import trimesh
 
 from dhoi_bench.core.errors import ValidationError
-from dhoi_bench.core.objects import get_spec, load_object, mass_properties
-from dhoi_bench.retarget import constants as C
+from dhoi_bench.core.world.objects import get_spec, load_object, mass_properties
+import dhoi_bench.retarget.constants as C
 from dhoi_bench.retarget.adroit import check_joint_order, hand_mjcf
 
 TIMESTEP = 0.0025

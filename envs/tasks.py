@@ -15,7 +15,7 @@ Gymnasium ids: `dhoi/Relocate-<object>-v0` with <object> the short name (e.g. `d
 
 Reference sources (`make_task(name, source=...)`):
 - None (default): a held-out clip of the task's object from the synthetic DexYCB-like generator
-  (`dhoi_bench.core.synth.make_sequence`, default `SynthConfig`, the first s0 *test*-split sequence -
+  (`dhoi_bench.core.world.synth.make_sequence`, default `SynthConfig`, the first s0 *test*-split sequence -
   subject >= 2, index % 5 == 4 - that the split assignment gives this object; if none does, the first test-split
   slot with the object forced), world frame -> `HOITrajectory` -> `retarget_hoi_trajectory`. Cached on disk at
   `<cache_dir>/references/<task>-<hash>.npz` (hash of the synth config, the slot and the retarget config).
@@ -67,7 +67,7 @@ def _cache_root(cache_dir: str | Path | None) -> Path:
 
 def synth_test_slot(object_name: str) -> tuple[int, int]:
     """(subject, index) of the held-out synthetic clip of `object_name` (see the module docstring)."""
-    from dhoi_bench.core.synth import SynthConfig, object_assignment, s0_split
+    from dhoi_bench.core.world.synth import SynthConfig, object_assignment, s0_split
 
     cfg = SynthConfig()
     slots = [k for k, v in object_assignment(cfg).items() if s0_split(*k) == "test"]
@@ -103,7 +103,7 @@ def _save_atomic(ref: RobotReference, path: Path) -> None:
 
 def synth_reference(task: str, cache_dir: str | Path | None = None, config: RetargetConfig = RetargetConfig()) -> RobotReference:
     """The default (held-out synthetic) reference of `task`, built once and cached on disk."""
-    from dhoi_bench.core.synth import SynthConfig, make_camera_rig, make_sequence
+    from dhoi_bench.core.world.synth import SynthConfig, make_camera_rig, make_sequence
 
     object_name = _check_task(task)
     cfg = SynthConfig()
@@ -112,8 +112,8 @@ def synth_reference(task: str, cache_dir: str | Path | None = None, config: Reta
     path = _cache_root(cache_dir) / "references" / f"{task}-{key}.npz"
     if path.is_file():
         return RobotReference.load(path)
-    from dhoi_bench.core.mano import ManoLayer, load_mano
-    from dhoi_bench.core.objects import load_object
+    from dhoi_bench.core.hand.mano import ManoLayer, load_mano
+    from dhoi_bench.core.world.objects import load_object
     from dhoi_bench.retarget.reference import retarget_hoi_trajectory
 
     layers: dict = {}
@@ -160,7 +160,7 @@ def load_reference(
         except Exception as exc:  # noqa: BLE001 - a corrupt zip, a pickle, ...
             raise FormatError(f"reference source {path}: not a readable RobotReference .npz ({exc!r})") from exc
     if path.is_dir():
-        from dhoi_bench.core.objects import load_object
+        from dhoi_bench.core.world.objects import load_object
         from dhoi_bench.core.trajectory import load_source
         from dhoi_bench.retarget.reference import retarget_hoi_trajectory
 

@@ -20,7 +20,7 @@ import mujoco
 import numpy as np
 
 from dhoi_bench.core.errors import MissingFileError, ShapeError, ValidationError
-from dhoi_bench.retarget import constants as C
+import dhoi_bench.retarget.constants as C
 
 RELOCATE_XML = "adroit_relocate.xml"
 

@@ -20,7 +20,7 @@ import mujoco
 import numpy as np
 
 from dhoi_bench.core.errors import NotAvailableError, ShapeError, ValidationError
-from dhoi_bench.retarget import constants as C
+import dhoi_bench.retarget.constants as C
 from dhoi_bench.retarget.adroit import check_joint_order, mid_range_qpos
 from dhoi_bench.retarget.mapping import IKTargets
 

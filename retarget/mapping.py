@@ -39,7 +39,7 @@ import mujoco
 import numpy as np
 
 from dhoi_bench.core.errors import ShapeError, ValidationError
-from dhoi_bench.retarget import constants as C
+import dhoi_bench.retarget.constants as C
 from dhoi_bench.retarget.adroit import keypoint_site_name
 
 MIRROR_X = np.diag([-1.0, 1.0, 1.0])

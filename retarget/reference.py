@@ -20,7 +20,7 @@ import mujoco
 import numpy as np
 
 from dhoi_bench.core.errors import FormatError, MissingFileError, ShapeError, ValidationError
-from dhoi_bench.retarget import constants as C
+import dhoi_bench.retarget.constants as C
 from dhoi_bench.retarget.adroit import forward_sites, hand_model, hand_object_model, site_ids
 from dhoi_bench.retarget.ik import IKConfig, solve_ik
 from dhoi_bench.retarget.mapping import (
@@ -271,7 +271,7 @@ def retarget_hoi_trajectory(traj: Any, object_mesh: Any, config: RetargetConfig 
     """
     import torch
 
-    from dhoi_bench.core.mano import ManoLayer, load_mano
+    from dhoi_bench.core.hand.mano import ManoLayer, load_mano
 
     layer = ManoLayer(load_mano(side=traj.side))
     T = traj.hand_rotmats.shape[0]

@@ -12,7 +12,7 @@ import mujoco
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from dhoi_bench.retarget import constants as C
+import dhoi_bench.retarget.constants as C
 from dhoi_bench.retarget.adroit import joint_ranges
 
 

@@ -1,7 +1,7 @@
 """Build `core/assets/bundled_hand.npz`: a MANO-format right hand made from anatomical parameters.
 
 This is NOT the MANO model (we have no MANO file and copy nothing from it). It is a synthetic hand with the same
-data layout, so every code path of `dhoi_bench.core.mano` runs without the licensed files:
+data layout, so every code path of `dhoi_bench.core.hand.mano` runs without the licensed files:
 
 - 16 joints in MANO order (0 wrist; 1-3 index; 4-6 middle; 7-9 little; 10-12 ring; 13-15 thumb) and MANO's tree.
 - A closed, watertight, genus-0 triangle mesh with exactly V = 778 vertices (so F = 2V - 4 = 1552 faces): the level
@@ -16,7 +16,7 @@ data layout, so every code path of `dhoi_bench.core.mano` runs without the licen
 Frame of the right hand at rest (flat hand): x points from the wrist to the fingertips, y is the dorsal (back of
 the hand) normal, so the palm faces -y, and the thumb lies on the -z side (a right hand seen palm down with the
 fingers pointing away has its thumb on the left). Origin near the palm centre; the wrist joint is at (-0.045, 0, 0).
-Units: metres. The left hand is the mirror image x -> -x (done by `dhoi_bench.core.mano`).
+Units: metres. The left hand is the mirror image x -> -x (done by `dhoi_bench.core.hand.mano`).
 
 Glossary: V vertices (778), F faces (1552), J joints (16), K shape directions (10).
 

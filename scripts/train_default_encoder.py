@@ -1,4 +1,4 @@
-"""Train the offline default visual encoder (`dhoi_bench.core.features.DefaultEncoder`) on the built-in renders.
+"""Train the offline default visual encoder (`dhoi_bench.core.inputs.features.DefaultEncoder`) on the built-in renders.
 
 Reproduce the shipped weights `core/assets/default_encoder.pt` (about 3.5 min of training + 10 s of loading on 2 shared CPU cores; held-out hand IoU 0.81,
 object IoU 0.87) with:
@@ -29,7 +29,7 @@ import torch
 from torch.nn import functional as F
 
 from dhoi_bench.core.data.dexycb import DexYCB
-from dhoi_bench.core.features import DefaultEncoder, DefaultEncoderNet, MASK_CLASSES, state_dict_hash
+from dhoi_bench.core.inputs.features import DefaultEncoder, DefaultEncoderNet, MASK_CLASSES, state_dict_hash
 
 STRIDE = 8
 SIGMA_PX = 6.0

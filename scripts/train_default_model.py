@@ -22,9 +22,9 @@ from pathlib import Path
 
 import torch
 
-from dhoi_bench.commands.train import run as train
+from dhoi_bench.training import run_training as train
 from dhoi_bench.configs import TrainConfig
-from dhoi_bench.core.train import CKPT_NAME, load_checkpoint
+from dhoi_bench.core.model.train import CKPT_NAME, load_checkpoint
 from dhoi_bench.core.trajectory import atomic_write_bytes
 
 ASSET = Path(__file__).resolve().parents[1] / "core" / "assets" / "dynamichoi_default.pt"

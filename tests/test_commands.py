@@ -6,8 +6,8 @@ import json
 import numpy as np
 
 from dhoi_bench.cli import main
-from dhoi_bench.core.mano import ManoLayer, load_mano
-from dhoi_bench.core.synth import SynthConfig, make_camera_rig, make_sequence, sequence_to_trajectory
+from dhoi_bench.core.hand.mano import ManoLayer, load_mano
+from dhoi_bench.core.world.synth import SynthConfig, make_camera_rig, make_sequence, sequence_to_trajectory
 from dhoi_bench.core.trajectory import write_source_meta
 
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from dhoi_bench.core.contact import (
+from dhoi_bench.core.physics.contact import (
     active_actuation, anchor_surface_query, contact_gate, grasp_map, infer_contact_forces, pose_points,
 )
 from dhoi_bench.core.errors import ShapeError, ValidationError

@@ -19,8 +19,8 @@ from dhoi_bench.core.data.dexycb import DexYCB, HOIClip, read_labels, split_filt
 from dhoi_bench.core.data.dexycb_writer import npz_bytes, write_sequence
 from dhoi_bench.core.errors import DhoiError, FormatError, MissingFileError
 
-mano = pytest.importorskip("dhoi_bench.core.mano")
-synth = pytest.importorskip("dhoi_bench.core.synth")
+mano = pytest.importorskip("dhoi_bench.core.hand.mano")
+synth = pytest.importorskip("dhoi_bench.core.world.synth")
 
 F, W, H = 3, 320, 240
 YCB_ID, OBJECT = 14, "025_mug"
@@ -239,7 +239,7 @@ SERIALS = [f"8{i:011d}" for i in range(8)]
 @pytest.fixture(scope="module")
 def fake_tree(tmp_path_factory) -> Path:
     """10 subjects x 5 sequences x 8 serials; sequence (s, i) grasps catalog object (5 s + i) % 20."""
-    from dhoi_bench.core.objects import OBJECT_NAMES, OBJECTS
+    from dhoi_bench.core.world.objects import OBJECT_NAMES, OBJECTS
     root = tmp_path_factory.mktemp("fake_dexycb")
     for s in (9, 3, 0, 7, 1, 5, 2, 8, 4, 6):  # creation order must not matter
         for i in (4, 0, 2, 1, 3):

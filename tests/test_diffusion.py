@@ -1,4 +1,4 @@
-"""Residual-shift schedule, forward noising and samplers (core/diffusion.py) and the state layout (core/state.py)."""
+"""Residual-shift schedule, forward noising and samplers (core/model/diffusion.py) and the state layout (core/state.py)."""
 from __future__ import annotations
 
 import math
@@ -8,7 +8,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from dhoi_bench.core.diffusion import Diffusion, DiffusionConfig
+from dhoi_bench.core.model.diffusion import Diffusion, DiffusionConfig
 from dhoi_bench.core.errors import ShapeError, ValidationError
 from dhoi_bench.core.state import (STATE_DIM, TRANS_DIMS, project_state, state_scale, state_to_rotations,
                                    state_to_trajectory, trajectory_to_state)

@@ -9,9 +9,9 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from dhoi_bench.core.dynamics import MANO_PARENTS, HandDynamics, mesh_part_mass_properties, part_surfaces
+from dhoi_bench.core.physics.dynamics import MANO_PARENTS, HandDynamics, mesh_part_mass_properties, part_surfaces
 from dhoi_bench.core.errors import NotAvailableError, ShapeError, ValidationError
-from dhoi_bench.core.kinematics import finite_differences, generalized_coordinates, trajectory_state
+from dhoi_bench.core.physics.kinematics import finite_differences, generalized_coordinates, trajectory_state
 from dhoi_bench.core.rotations import euler_zxy_to_matrix
 
 GRAVITY = (0.4, -1.3, -9.7)  # deliberately not axis-aligned
@@ -247,7 +247,7 @@ def test_trajectory_state_from_hoi_trajectory():
 # ---------------------------------------------------------------- the MANO hand
 def _mano_layer():
     try:
-        from dhoi_bench.core.mano import ManoLayer, load_mano
+        from dhoi_bench.core.hand.mano import ManoLayer, load_mano
         return ManoLayer(load_mano())
     except (ImportError, Exception) as exc:  # noqa: BLE001 - any failure means the hand is not there yet
         pytest.skip(f"bundled MANO hand not available: {type(exc).__name__}: {exc}")

@@ -8,7 +8,8 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from dhoi_bench.core import estimators as E
+from dhoi_bench.core.inputs import estimators as E
+from dhoi_bench.core.eval.calibration import calibration_metrics
 from dhoi_bench.core.errors import DhoiError, FormatError, MissingFileError, ShapeError, ValidationError
 from dhoi_bench.core.trajectory import HOITrajectory, write_source_meta
 
@@ -27,8 +28,8 @@ def split(tmp_path_factory):
     """The built-in s0 test split (rendered, so seg exists), read back with the DexYCB loader."""
     from dhoi_bench.core.data.dexycb import DexYCB
     from dhoi_bench.core.data.dexycb_writer import write_sequence
-    from dhoi_bench.core.mano import ManoLayer, load_mano
-    from dhoi_bench.core.synth import SynthConfig, make_camera_rig, make_sequence_or_fallback, object_assignment
+    from dhoi_bench.core.hand.mano import ManoLayer, load_mano
+    from dhoi_bench.core.world.synth import SynthConfig, make_camera_rig, make_sequence_or_fallback, object_assignment
     cfg = SynthConfig(subjects=SUBJECTS, sequences=5, num_cameras=2, width=160, height=120)
     layers = {s: ManoLayer(load_mano(None, side=s)).double() for s in ("right", "left")}
     root = tmp_path_factory.mktemp("dexycb")
@@ -50,7 +51,7 @@ def test_profile_calibration(split, name):
     rows = []
     for seed in range(4):
         est = E.SimulatedEstimator(name, seed, layers)
-        rows.append(E.calibration_metrics([(est.estimate(c.trajectory, *occ[c.clip_id]), c.trajectory)
+        rows.append(calibration_metrics([(est.estimate(c.trajectory, *occ[c.clip_id]), c.trajectory)
                                            for c in clips], layers))
     assert rows[0]["frames"] > 500
     for key, (lo, hi) in TARGETS[name].items():
@@ -70,7 +71,7 @@ def test_occlusion_from_seg_matches_rerender(split):
     """The seg-based occlusion and the re-rendered approximation agree on the built-in world (same renderer)."""
     clips, layers, occ = split
     c = clips[0]
-    from dhoi_bench.core.objects import load_object
+    from dhoi_bench.core.world.objects import load_object
     h, o = E.occlusion_fractions(c.trajectory, layers[c.trajectory.side], load_object(c.object_name, c.root),
                                  c.width, c.height, seg=None)
     np.testing.assert_allclose(h, occ[c.clip_id][0], atol=1e-9)
@@ -230,7 +231,7 @@ def test_precomputed_errors(tmp_path):
 
 # ------------------------------------------------------------------------------------------ converters
 def test_from_wilor_outputs_reproduces_mano_and_interpolates():
-    from dhoi_bench.core.mano import ManoLayer, load_mano
+    from dhoi_bench.core.hand.mano import ManoLayer, load_mano
     layer = ManoLayer(load_mano(None, side="right")).double()
     T = 6
     rng = np.random.default_rng(0)
@@ -261,7 +262,7 @@ def test_from_wilor_outputs_reproduces_mano_and_interpolates():
 
 
 def test_from_wilor_mirrored_left_hand():
-    from dhoi_bench.core.mano import ManoLayer, load_mano
+    from dhoi_bench.core.hand.mano import ManoLayer, load_mano
     right = ManoLayer(load_mano(None, side="right")).double()
     left = ManoLayer(load_mano(None, side="left")).double()
     aa = np.random.default_rng(1).normal(0, 0.3, (16, 3))

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from dhoi_bench.core.baselines import smooth_rotations, smooth_trajectory, tune_window
-from dhoi_bench.core.evaluate import evaluate, object_info_from_meshes
-from dhoi_bench.core.mano import ManoLayer, load_mano
-from dhoi_bench.core.synth import SynthConfig, make_camera_rig, make_sequence, sequence_to_trajectory
+from dhoi_bench.core.model.baselines import smooth_rotations, smooth_trajectory, tune_window
+from dhoi_bench.core.eval.evaluate import evaluate, object_info_from_meshes
+from dhoi_bench.core.hand.mano import ManoLayer, load_mano
+from dhoi_bench.core.world.synth import SynthConfig, make_camera_rig, make_sequence, sequence_to_trajectory
 
 LAYERS = {s: ManoLayer(load_mano(None, side=s)).double() for s in ("right", "left")}
 INFO = object_info_from_meshes()

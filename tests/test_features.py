@@ -1,4 +1,4 @@
-"""Frozen visual encoders and the feature cache (dhoi_bench.core.features, dhoi_bench.commands.features)."""
+"""Frozen visual encoders and the feature cache (dhoi_bench.core.inputs.features, dhoi_bench.commands.features)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -10,9 +10,9 @@ import torch
 from torch.nn import functional as F
 
 from dhoi_bench.core.errors import FormatError, MissingFileError, ShapeError, ValidationError
-from dhoi_bench.core.features import (DEFAULT_ENCODER_PATH, DINOV2_HUB_FILE, DefaultEncoder, Dinov2Encoder,
+from dhoi_bench.core.inputs.features import (DEFAULT_ENCODER_PATH, DINOV2_HUB_FILE, DefaultEncoder, Dinov2Encoder,
                                       Dinov2ViT, VisualEncoder, cache_features, load_features)
-from dhoi_bench.core.features import _Attention  # noqa: PLC2701 - checked against torch's own attention
+from dhoi_bench.core.inputs.features import _Attention  # noqa: PLC2701 - checked against torch's own attention
 
 
 

@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from dhoi_bench.core.data.ho3d import HO3D, HO3D_DEPTH_SCALE, read_meta, rigid_transform_mano
 from dhoi_bench.core.errors import FormatError, MissingFileError
-from dhoi_bench.core.mano import KEYPOINT21_FROM_MANO, ManoLayer, load_mano
+from dhoi_bench.core.hand.mano import KEYPOINT21_FROM_MANO, ManoLayer, load_mano
 
 GL_TO_CV = np.diag([1.0, -1.0, -1.0])
 K = np.array([[614.6, 0.0, 312.3], [0.0, 614.9, 238.5], [0.0, 0.0, 1.0]])

@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 from dhoi_bench.core.data.hot3d import (
     HOT3D, Fisheye624, HOT3DConfig, aria_video_split, clip_key, clip_sequences, fisheye624_project, pose_from_json)
 from dhoi_bench.core.errors import FormatError, MissingFileError, ShapeError
-from dhoi_bench.core.mano import ManoLayer, load_mano
+from dhoi_bench.core.hand.mano import ManoLayer, load_mano
 
 N = 6
 PARAMS16 = [610.0, 612.0, 703.5, 705.2, 0.39, -0.36, -0.21, 1.6, -2.0, 0.75, 4e-4, -3e-4, 1e-3, -5e-4, -2e-4, 3e-4]

@@ -7,8 +7,8 @@ import scipy.stats as st
 import torch
 
 from dhoi_bench.core.errors import ShapeError
-from dhoi_bench.core.losses import activity_weight, coordinate_scale, l_act, l_dyn
-from dhoi_bench.core.prior import ActuationPrior
+from dhoi_bench.core.physics.losses import activity_weight, coordinate_scale, l_act, l_dyn
+from dhoi_bench.core.physics.prior import ActuationPrior
 
 D = 51
 GRAVITY = torch.tensor([0.0, 0.0, -9.81], dtype=torch.float64)

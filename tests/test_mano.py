@@ -15,7 +15,7 @@ import torch
 import trimesh
 
 from dhoi_bench.core.errors import FormatError, MissingFileError, ShapeError, ValidationError
-from dhoi_bench.core.mano import (
+from dhoi_bench.core.hand.mano import (
     JOINT_NAMES, KEYPOINT21_FROM_MANO, TIP_IDS, ManoLayer, export_mano_pickle, hand_statistics, load_mano,
 )
 

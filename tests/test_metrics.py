@@ -8,7 +8,7 @@ from scipy.linalg import orthogonal_procrustes
 from scipy.spatial.distance import cdist
 from scipy.spatial.transform import Rotation
 
-from dhoi_bench.core import metrics as M
+from dhoi_bench.core.eval import metrics as M
 from dhoi_bench.core.errors import ShapeError, ValidationError
 
 

@@ -1,11 +1,11 @@
-"""The refinement network (core/model.py): shapes, residual form, ablation switches, sparse MANO, grounding."""
+"""The refinement network (core/model/network.py): shapes, residual form, ablation switches, sparse MANO, grounding."""
 from __future__ import annotations
 
 import pytest
 import torch
 
-from dhoi_bench.core.mano import ManoLayer, load_mano
-from dhoi_bench.core.model import (ModelConfig, RefineCond, RefinementNet, SparseMano, farthest_point_ids,
+from dhoi_bench.core.hand.mano import ManoLayer, load_mano
+from dhoi_bench.core.model.network import (ModelConfig, RefineCond, RefinementNet, SparseMano, farthest_point_ids,
                                    project_points, savgol_matrix)
 from dhoi_bench.core.rotations import axis_angle_to_matrix, matrix_to_rot6d
 from dhoi_bench.core.state import STATE_DIM

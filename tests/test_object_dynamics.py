@@ -9,7 +9,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from dhoi_bench.core.errors import ShapeError, ValidationError
-from dhoi_bench.core.object_dynamics import mass_properties, newton_euler_wrench, object_kinematics, object_wrench
+from dhoi_bench.core.physics.object_dynamics import mass_properties, newton_euler_wrench, object_kinematics, object_wrench
 
 MASS = 0.37
 COM_BODY = np.array([0.03, -0.02, 0.05])

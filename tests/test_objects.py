@@ -1,4 +1,4 @@
-"""Tests of the object catalog, the procedural meshes and the mesh helpers (core/objects.py)."""
+"""Tests of the object catalog, the procedural meshes and the mesh helpers (core/world/objects.py)."""
 from __future__ import annotations
 
 import numpy as np
@@ -6,7 +6,7 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from dhoi_bench.core import objects as O
+from dhoi_bench.core.world import objects as O
 from dhoi_bench.core.errors import DhoiError, FormatError, MissingFileError
 
 # Grams from shared/reference/diffusion_and_dynamics.md, typed in again here (independent of the module).

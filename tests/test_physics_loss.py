@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 import torch
 
-from dhoi_bench.core.mano import ManoLayer, load_mano
-from dhoi_bench.core.objects import get_spec, load_object
-from dhoi_bench.core.physics_loss import clip_dynamics, fit_physics_stats, make_context, physics_terms
+from dhoi_bench.core.hand.mano import ManoLayer, load_mano
+from dhoi_bench.core.world.objects import get_spec, load_object
+from dhoi_bench.core.physics.physics_loss import clip_dynamics, fit_physics_stats, make_context, physics_terms
 from dhoi_bench.core.state import trajectory_to_state
-from dhoi_bench.core.synth import SynthConfig, make_camera_rig, make_sequence, sequence_to_trajectory
+from dhoi_bench.core.world.synth import SynthConfig, make_camera_rig, make_sequence, sequence_to_trajectory
 
 LAYERS = {s: ManoLayer(load_mano(None, side=s)).double() for s in ("right", "left")}
 
@@ -57,7 +57,7 @@ def test_losses_zero_on_gt_positive_on_noise_and_differentiable(batch):
 
 
 def test_cached_gt_dynamics_give_the_same_losses(batch):
-    from dhoi_bench.core.train import make_physics_fn
+    from dhoi_bench.core.model.train import make_physics_fn
 
     trajs, ctxs, x, contact = batch
     stats = fit_physics_stats(list(x), ctxs, list(contact))

@@ -7,7 +7,7 @@ import scipy.stats as st
 import torch
 
 from dhoi_bench.core.errors import FormatError, MissingFileError, ShapeError, ValidationError
-from dhoi_bench.core.prior import ActuationPrior, PriorConfig, fit_prior
+from dhoi_bench.core.physics.prior import ActuationPrior, PriorConfig, fit_prior
 
 N = 3000
 

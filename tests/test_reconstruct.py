@@ -19,8 +19,8 @@ def tiny_split(tmp_path_factory):
 
 def test_train_then_reconstruct(tiny_split, tmp_path):
     from dhoi_bench.core.data.dexycb import DexYCB
-    from dhoi_bench.core.evaluate import evaluate, object_info_from_meshes
-    from dhoi_bench.core.mano import ManoLayer, load_mano
+    from dhoi_bench.core.eval.evaluate import evaluate, object_info_from_meshes
+    from dhoi_bench.core.hand.mano import ManoLayer, load_mano
     from dhoi_bench.core.trajectory import load_source
 
     run = tmp_path / "train"
@@ -75,11 +75,11 @@ def test_grounding_checkpoint_needs_and_reads_features(tiny_split, tmp_path):
 def test_shipped_checkpoint_grounds_on_the_default_encoder():
     """The asset `dhoi-bench reconstruct` loads: inference-only, trained with grounding on the default encoder's
     features (so `make demo` caches those), and its config names no machine-specific path."""
-    from dhoi_bench.commands.reconstruct import DEFAULT_CHECKPOINT
-    from dhoi_bench.core.features import DefaultEncoder
-    from dhoi_bench.core.train import load_checkpoint
+    from dhoi_bench.reconstruct import default_checkpoint
+    from dhoi_bench.core.inputs.features import DefaultEncoder
+    from dhoi_bench.core.model.train import load_checkpoint
 
-    ck = load_checkpoint(DEFAULT_CHECKPOINT)
+    ck = load_checkpoint(default_checkpoint())
     assert "optimizer" not in ck and ck["step"] == ck["config"]["steps"]
     assert ck["model_config"]["grounding"] and ck["model_config"]["feature_dim"] == DefaultEncoder().dim
     assert ck["config"]["features"] and not any(str(v).startswith("/") for v in ck["config"].values())

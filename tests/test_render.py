@@ -7,7 +7,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from dhoi_bench.core.errors import ShapeError, ValidationError
-from dhoi_bench.core.render import RenderMesh, RenderOptions, render_frame, save_jpeg
+from dhoi_bench.core.world.render import RenderMesh, RenderOptions, render_frame, save_jpeg
 
 W, H = 64, 48
 K = np.array([[100.0, 0.0, 32.0], [0.0, 100.0, 24.0], [0.0, 0.0, 1.0]])

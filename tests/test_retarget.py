@@ -239,7 +239,7 @@ def test_scale_from_bone_lengths(model):
 def test_hoi_trajectory_glue(model, side):
     """A bundled-MANO reach towards a box, palm down: runs end to end, palm faces the table, tips follow."""
     traj_mod = pytest.importorskip("dhoi_bench.core.trajectory")
-    mano = pytest.importorskip("dhoi_bench.core.mano")
+    mano = pytest.importorskip("dhoi_bench.core.hand.mano")
     T = 40
     s = np.linspace(0.0, 1.0, T)[:, None]
     R_down = Rotation.from_euler("x", 90, degrees=True).as_matrix()  # bundled hand: palm -y -> -z, fingers +x
@@ -286,9 +286,9 @@ def test_builtin_ground_truth_clips_fingertip_error(model, obj, subject, index):
     """Built-in GT clips (the last one is a left hand): median scaled fingertip error under 10 mm."""
     import torch
 
-    from dhoi_bench.core import mano
-    from dhoi_bench.core.objects import load_object
-    from dhoi_bench.core.synth import SynthConfig, make_camera_rig, make_sequence, sequence_to_trajectory
+    from dhoi_bench.core.hand import mano
+    from dhoi_bench.core.world.objects import load_object
+    from dhoi_bench.core.world.synth import SynthConfig, make_camera_rig, make_sequence, sequence_to_trajectory
 
     cfg = SynthConfig()
     layers = {s: mano.ManoLayer(mano.load_mano(side=s)).double() for s in ("right", "left")}

@@ -6,10 +6,10 @@ import pytest
 import torch
 import trimesh
 
-from dhoi_bench.core.anchors import anchor_vertex_ids
-from dhoi_bench.core.mano import ManoLayer, load_mano
-from dhoi_bench.core.objects import OBJECT_NAMES, load_object
-from dhoi_bench.core.synth import SynthConfig, generate, make_camera_rig, make_sequence, object_assignment, s0_split
+from dhoi_bench.core.hand.anchors import anchor_vertex_ids
+from dhoi_bench.core.hand.mano import ManoLayer, load_mano
+from dhoi_bench.core.world.objects import OBJECT_NAMES, load_object
+from dhoi_bench.core.world.synth import SynthConfig, generate, make_camera_rig, make_sequence, object_assignment, s0_split
 
 CFG = SynthConfig(subjects=3, sequences=5, seed=3)
 _LAYERS = {s: ManoLayer(load_mano(None, side=s)).double() for s in ("right", "left")}

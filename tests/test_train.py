@@ -1,4 +1,4 @@
-"""Training loop, checkpoints/resume, DDP on gloo and windowed inference (core/train.py).
+"""Training loop, checkpoints/resume, DDP on gloo and windowed inference (core/model/train.py).
 
 Data are tiny synthetic clips built here. The estimate y is a documented stand-in for the simulated estimator:
 GT plus temporally correlated noise (a random walk smoothed over ~5 frames) plus per-frame jitter, on the
@@ -18,11 +18,11 @@ from scipy.ndimage import uniform_filter1d
 from scipy.spatial.transform import Rotation
 
 from dhoi_bench.configs import TrainConfig
-from dhoi_bench.core.diffusion import Diffusion, DiffusionConfig
+from dhoi_bench.core.model.diffusion import Diffusion, DiffusionConfig
 from dhoi_bench.core.errors import ShapeError, ValidationError
-from dhoi_bench.core.model import ModelConfig, RefinementNet
+from dhoi_bench.core.model.network import ModelConfig, RefinementNet
 from dhoi_bench.core.state import state_scale, trajectory_to_state
-from dhoi_bench.core.train import (CKPT_NAME, LOG_NAME, ClipCond, ClipPair, WindowDataset, batch_cond, collate,
+from dhoi_bench.core.model.train import (CKPT_NAME, LOG_NAME, ClipCond, ClipPair, WindowDataset, batch_cond, collate,
                                    diffusion_loss, load_model, refine_clip, train, window_starts)
 from dhoi_bench.core.trajectory import HOITrajectory
 

@@ -257,7 +257,7 @@ class HOIClip:
 
     def object_mesh(self):
         """trimesh of the grasped object (ROOT/models/<name>/textured_simple.obj; procedural when absent)."""
-        from dhoi_bench.core.objects import load_object
+        from dhoi_bench.core.world.objects import load_object
         return load_object(self.object_name, self.root)
 
 
@@ -318,7 +318,7 @@ class DexYCB:
 
     @staticmethod
     def _object_index(meta: Mapping[str, Any], seq_dir: Path) -> int:
-        from dhoi_bench.core.objects import DEXYCB_YCB_IDS, OBJECT_NAMES
+        from dhoi_bench.core.world.objects import DEXYCB_YCB_IDS, OBJECT_NAMES
         name = DEXYCB_YCB_IDS.get(int(meta["ycb_ids"][int(meta["ycb_grasp_ind"])]))
         if name not in OBJECT_NAMES:
             raise FormatError(f"{seq_dir / 'meta.yml'}: grasped object {name!r} is not one of the 20 DexYCB objects")
@@ -380,7 +380,7 @@ class DexYCB:
 
     # ---------------------------------------------------------------------------------------- one clip
     def _load_clip(self, info: _SeqInfo, serial: str) -> HOIClip:
-        from dhoi_bench.core.objects import DEXYCB_YCB_IDS
+        from dhoi_bench.core.world.objects import DEXYCB_YCB_IDS
         meta, seq_dir = info.meta, self.root / info.subject / info.sequence
         meta_path = seq_dir / "meta.yml"
         F = int(meta["num_frames"])
@@ -448,9 +448,9 @@ def _project_so3(R: np.ndarray) -> np.ndarray:
 def _mano_pca(mano_dir: str | None, side: str) -> tuple[np.ndarray, np.ndarray]:
     """PCA basis of the MANO model of `side` from `mano_dir/MANO_<SIDE>.pkl` or the bundled hand."""
     try:
-        from dhoi_bench.core.mano import load_mano
+        from dhoi_bench.core.hand.mano import load_mano
     except ImportError as exc:
-        raise MissingFileError(f"dhoi_bench.core.mano is not available ({exc}); cannot decode DexYCB pose_m") from exc
+        raise MissingFileError(f"dhoi_bench.core.hand.mano is not available ({exc}); cannot decode DexYCB pose_m") from exc
     if mano_dir is None:
         model = load_mano(None, side=side)
     else:

@@ -213,9 +213,9 @@ def write_sequence(root: str | os.PathLike, seq, hand_model, render: bool = True
 
     Args:
         root: dataset root (created).
-        seq: `dhoi_bench.core.synth.SynthSequence` (world frame; see notes/CONTRACTS.md).
+        seq: `dhoi_bench.core.world.synth.SynthSequence` (world frame; see notes/CONTRACTS.md).
         hand_model: `ManoLayer` of `seq.side` (PCA basis, rest joints, skinning, faces).
-        render: render color/depth/seg with `dhoi_bench.core.render.render_frame`; False = no images, seg zeros.
+        render: render color/depth/seg with `dhoi_bench.core.world.render.render_frame`; False = no images, seg zeros.
         config, seed: recorded in ROOT/manifest.json (the generator's configuration and seed).
         jpeg_quality: quality of color_*.jpg.
     """
@@ -249,7 +249,7 @@ def write_sequence(root: str | os.PathLike, seq, hand_model, render: bool = True
     faces = _faces(hand_model)
 
     # ---- object
-    from dhoi_bench.core.objects import load_object, object_mesh_path, write_obj
+    from dhoi_bench.core.world.objects import load_object, object_mesh_path, write_obj
     mesh = load_object(seq.object_name, root)
     T_wo = np.asarray(seq.object_pose, dtype=np.float64)           # (F, 4, 4)
     obj_v = np.asarray(mesh.vertices, dtype=np.float64)
@@ -287,7 +287,7 @@ def write_sequence(root: str | os.PathLike, seq, hand_model, render: bool = True
 
     # ---- per camera
     if render:
-        from dhoi_bench.core.render import RenderMesh, render_frame, save_jpeg
+        from dhoi_bench.core.world.render import RenderMesh, render_frame, save_jpeg
     for c in seq.cameras:
         K = np.asarray(c.K, dtype=np.float64)
         T_wc = np.asarray(c.T_world_cam, dtype=np.float64)

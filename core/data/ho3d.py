@@ -182,7 +182,7 @@ def read_depth(path: str | os.PathLike) -> np.ndarray:
 
 def ho3d_object_name(obj_name: Any, path: Path) -> str:
     """YCB catalog name of HO3D's objName ("006_mustard_bottle"; the bare "mustard_bottle" is accepted)."""
-    from dhoi_bench.core.objects import UnknownObjectError, resolve_name
+    from dhoi_bench.core.world.objects import UnknownObjectError, resolve_name
     if isinstance(obj_name, bytes):
         obj_name = obj_name.decode("latin1")
     if not isinstance(obj_name, str):
@@ -261,13 +261,13 @@ class HO3DClip:
 
     def object_mesh(self):
         """trimesh of the object (real YCB file under models_root when present, else procedural)."""
-        from dhoi_bench.core.objects import load_object
+        from dhoi_bench.core.world.objects import load_object
         return load_object(self.object_name, self.models_root)
 
 
 @lru_cache(maxsize=4)
 def _bundled_layer(mano_dir: str | None, side: str):
-    from dhoi_bench.core.mano import ManoLayer, load_mano
+    from dhoi_bench.core.hand.mano import ManoLayer, load_mano
     return ManoLayer(load_mano(mano_dir, side=side))
 
 
@@ -299,7 +299,7 @@ class HO3D:
         if hand_model is None:
             self._layer = _bundled_layer(None if mano_dir is None else str(mano_dir), "right")
         else:
-            from dhoi_bench.core.mano import ManoLayer, ManoModel
+            from dhoi_bench.core.hand.mano import ManoLayer, ManoModel
             self._layer = ManoLayer(hand_model) if isinstance(hand_model, ManoModel) else hand_model
 
     @property
@@ -387,7 +387,7 @@ class HO3D:
             obj_R, obj_tc = F @ _rodrigues(obj_aa[src]), obj_t[src] @ F.T
         else:
             obj_R, obj_tc = np.tile(np.eye(3), (n, 1, 1)), np.zeros((n, 3))
-        from dhoi_bench.core.mano import KEYPOINT21_FROM_MANO
+        from dhoi_bench.core.hand.mano import KEYPOINT21_FROM_MANO
         joints_cv = (joints_gl @ F.T)[:, list(KEYPOINT21_FROM_MANO)]  # HO3D order -> common order
         traj = HOITrajectory(
             hand_rotmats=R_local, hand_trans=hand_t, betas=beta, side="right", obj_rotmat=obj_R, obj_trans=obj_tc,

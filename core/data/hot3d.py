@@ -343,12 +343,12 @@ class HOT3D:
         self._mano_dir = None if mano_dir is None else str(mano_dir)
         self._layers: dict[str, Any] = {}
         for side, m in (hand_models or {}).items():
-            from dhoi_bench.core.mano import ManoLayer, ManoModel
+            from dhoi_bench.core.hand.mano import ManoLayer, ManoModel
             self._layers[side] = ManoLayer(m, "smplx") if isinstance(m, ManoModel) else m
 
     def layer(self, side: str):
         if side not in self._layers:
-            from dhoi_bench.core.mano import ManoLayer, load_mano
+            from dhoi_bench.core.hand.mano import ManoLayer, load_mano
             self._layers[side] = ManoLayer(load_mano(self._mano_dir, side=side), tip_convention="smplx")
         return self._layers[side]
 

@@ -1,7 +1,7 @@
 """`dhoi-bench data features`: cache per-frame visual feature maps of every clip of a DexYCB-layout dataset.
 
 For each (sequence, camera) clip of `cfg.split`/`cfg.subset` it writes `<out>/<clip_id>__<encoder_id>__<hash12>.npz`
-(`features` (F, C, h, w) float16, see `dhoi_bench.core.features.cache_features`); clips already cached with the
+(`features` (F, C, h, w) float16, see `dhoi_bench.core.inputs.features.cache_features`); clips already cached with the
 same encoder weights are skipped, so an interrupted run resumes. `--encoder dinov2` needs `--checkpoint` (the
 ViT-S/14 state dict or a torch hub directory holding `dinov2_vits14_pretrain.pth`).
 """
@@ -16,7 +16,7 @@ def run(cfg: DataFeaturesConfig) -> int:
     from tqdm import tqdm
 
     from dhoi_bench.core.data.dexycb import DexYCB
-    from dhoi_bench.core.features import cache_features, make_encoder
+    from dhoi_bench.core.inputs.features import cache_features, make_encoder
 
     ds = DexYCB(cfg.dataset, cfg.split, cfg.subset)
     encoder = make_encoder(cfg.encoder, cfg.checkpoint, device=cfg.device)

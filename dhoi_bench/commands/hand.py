@@ -6,7 +6,7 @@ from dhoi_bench.configs import HandExportConfig, HandInfoConfig
 
 def info(cfg: HandInfoConfig) -> int:
     """Print the statistics of the bundled (or a real) MANO hand."""
-    from dhoi_bench.core.mano import hand_statistics, load_mano
+    from dhoi_bench.core.hand.mano import hand_statistics, load_mano
 
     model = load_mano(cfg.mano_path, side=cfg.side)
     source = str(cfg.mano_path) if cfg.mano_path else "bundled dhoi-bench hand"
@@ -18,7 +18,7 @@ def info(cfg: HandInfoConfig) -> int:
 
 def export(cfg: HandExportConfig) -> int:
     """Write the bundled hand as a MANO-format pickle that smplx/manopth read."""
-    from dhoi_bench.core.mano import export_mano_pickle, load_mano
+    from dhoi_bench.core.hand.mano import export_mano_pickle, load_mano
 
     path = export_mano_pickle(load_mano(None, side=cfg.side), cfg.out)
     print(f"wrote {path}")

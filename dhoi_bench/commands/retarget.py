@@ -10,7 +10,7 @@ from dhoi_bench.configs import RetargetConfig
 
 def run(cfg: RetargetConfig) -> int:
     """Retarget `cfg.source` into `cfg.out/<clip_id>.npz`; clips already there are skipped (resumable)."""
-    from dhoi_bench.core.objects import load_object
+    from dhoi_bench.core.world.objects import load_object
     from dhoi_bench.core.trajectory import load_source
     from dhoi_bench.retarget import RetargetConfig as IKRetargetConfig
     from dhoi_bench.retarget import retarget_hoi_trajectory

@@ -41,7 +41,7 @@ import torch
 from torch import nn
 
 from dhoi_bench.core.errors import ShapeError, ValidationError, check_shape
-from dhoi_bench.core.mano import KEYPOINT21_FROM_MANO, TIP_IDS, ManoModel, load_mano
+from dhoi_bench.core.hand.mano import KEYPOINT21_FROM_MANO, TIP_IDS, ManoModel, load_mano
 from dhoi_bench.core.rotations import rot6d_to_matrix
 from dhoi_bench.core.state import HAND_DIM, HAND_ROT6D, HAND_TRANS, OBJ_DIM, OBJ_ROT6D, OBJ_TRANS, STATE_DIM
 
@@ -125,7 +125,7 @@ def project_points(p: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, torc
 
 
 class SparseMano(nn.Module):
-    """MANO skinning of a vertex subset only (same maths as `dhoi_bench.core.mano.lbs`, tested against
+    """MANO skinning of a vertex subset only (same maths as `dhoi_bench.core.hand.mano.lbs`, tested against
     `ManoLayer.forward_rotmats`): the 16 joints need only J(betas) = J_regressor (v_template + shapedirs betas),
     which is precomputed as a (16, 3) template and (16, 3, 10) shape basis, so the per-frame cost is the
     kinematic chain plus skinning of the S selected vertices (S = len(vert_ids) + 5 fingertips) instead of 778.

@@ -29,7 +29,7 @@ so a clip's output depends on no other clip, and the draws never depend on groun
 * Temporal support: a valid frame t depends only on the ground truth and occlusion of frames t - max_frames .. t
   (episode starts); a filled frame on the frames of its gap and the two valid frames around it.
 Occlusion: from the segmentation (`HOIClip.seg`, 255 = hand, ycb id = object): occ = 1 - visible pixels /
-pixels of the object's silhouette rendered alone (`dhoi_bench.core.render`). When the clip has no segmentation
+pixels of the object's silhouette rendered alone (`dhoi_bench.core.world.render`). When the clip has no segmentation
 (all-zero seg, e.g. `write_sequence(render=False)`, or a bare trajectory) the scene is re-rendered from the GT
 meshes instead (an approximation that ignores occluders other than the hand and the object). An explicit
 per-frame array can be passed instead.
@@ -266,7 +266,7 @@ def _fill_gaps(valid: np.ndarray, R: np.ndarray, x: np.ndarray, mode: str) -> tu
 def symmetry_axis(object_name: str) -> np.ndarray:
     """(3,) unit axis, object frame, about which the rotation error and flips concentrate: the catalog's symmetry
     axis (z for revolution objects and boxes, y for flat flipping objects), else the longest extent's axis."""
-    from dhoi_bench.core.objects import SYM_FLIP, SYM_NONE, get_spec
+    from dhoi_bench.core.world.objects import SYM_FLIP, SYM_NONE, get_spec
     spec = get_spec(object_name)
     k = 1 if spec.symmetry == SYM_FLIP else 2 if spec.symmetry != SYM_NONE else int(np.argmax(spec.dims_m))
     return np.eye(3)[k]
@@ -283,7 +283,7 @@ def occlusion_fractions(traj: HOITrajectory, layer, object_mesh, width: int | No
     A mesh with an empty silhouette (out of view) counts as fully occluded. layer: `ManoLayer` of `traj.side`.
     """
     import torch
-    from dhoi_bench.core.render import RenderMesh, render_frame
+    from dhoi_bench.core.world.render import RenderMesh, render_frame
     if traj.frame != "camera":
         raise ValidationError("occlusion_fractions: needs a camera-frame trajectory (frame='camera', K); "
                               "pass the occlusion arrays explicitly for world-frame clips")
@@ -358,7 +358,7 @@ class SimulatedEstimator:
 
     def layer(self, side: str):
         if side not in self._layers:
-            from dhoi_bench.core.mano import ManoLayer, load_mano
+            from dhoi_bench.core.hand.mano import ManoLayer, load_mano
             self._layers[side] = ManoLayer(load_mano(None, side=side)).double()
         return self._layers[side]
 
@@ -370,7 +370,7 @@ class SimulatedEstimator:
     # ---------------------------------------------------------------------------------------------
     def occlusion(self, clip: Any) -> tuple[np.ndarray, np.ndarray]:
         """(hand, object) occlusion (T,) of a clip: from its seg when it has one, else re-rendered from GT."""
-        from dhoi_bench.core.objects import load_object
+        from dhoi_bench.core.world.objects import load_object
         gt = _gt_of(clip)
         root = getattr(clip, "root", None)
         mesh = clip.object_mesh() if hasattr(clip, "object_mesh") else load_object(gt.object_name, root)
@@ -476,54 +476,6 @@ class SimulatedEstimator:
         valid = _episodes(rng(30), n.missed, occ, n.event_occlusion_gain) < 0
         R, t = _fill_gaps(valid, R[:, None], t[:, None], n.fill)
         return R[:, 0], t[:, 0], valid
-
-
-def calibration_metrics(pairs: Iterable[tuple[HOITrajectory, HOITrajectory]], hand_layers=None,
-                        max_model_points: int = 1000) -> dict[str, float]:
-    """Hand and object metrics (`dhoi_bench.core.metrics`) of (estimate, GT) pairs, all frames of all clips pooled.
-
-    Hand joints: `ManoLayer.forward_rotmats(...).joints` (21, common order); MPJPE root-relative (wrist), PA-MPJPE,
-    ACCEL [mm/frame^2] on absolute joints (interior frames of each clip). Object: model points = the mesh vertices
-    of `objects.load_object` (at most `max_model_points`, evenly strided), ADD / ADD-S / ADD(-S) (ADD-S when the
-    catalog marks the object symmetric) AUC@0.1 m [%], 5deg5cm [%]. Frames whose GT is not valid are skipped
-    (ACCEL: interior frames whose three frames are all GT-valid).
-    """
-    import torch
-    from dhoi_bench.core import metrics as M
-    from dhoi_bench.core.mano import ManoLayer, load_mano
-    from dhoi_bench.core.objects import get_spec, load_object
-    layers = dict(hand_layers or {})
-    err, pa, acc, add, adds, add_s, five = [], [], [], [], [], [], []
-    for est, gt in pairs:
-        if est.num_frames != gt.num_frames:
-            raise ShapeError(f"{gt.clip_id}: estimate has {est.num_frames} frames, GT {gt.num_frames}")
-        if gt.side not in layers:
-            layers[gt.side] = ManoLayer(load_mano(None, side=gt.side)).double()
-        with torch.no_grad():
-            j = [layers[gt.side].forward_rotmats(torch.as_tensor(x.hand_rotmats), torch.as_tensor(x.betas),
-                                                 torch.as_tensor(x.hand_trans)).joints.double().numpy()
-                 for x in (est, gt)]
-        ok = np.ones(gt.num_frames, bool) if gt.valid is None else gt.valid
-        err.append(M.point_errors(j[0][ok], j[1][ok], 0))
-        pa.append(M.pa_point_errors(j[0][ok], j[1][ok]))
-        ok3 = ok[:-2] & ok[1:-1] & ok[2:]
-        acc.append(M.accel_error_per_frame(j[0], j[1])[ok3])
-        mesh = load_object(gt.object_name)
-        pts = np.asarray(mesh.vertices)[:: max(1, -(-len(mesh.vertices) // max_model_points))]
-        args = (est.obj_rotmat[ok], est.obj_trans[ok], gt.obj_rotmat[ok], gt.obj_trans[ok])
-        add.append(M.add_per_frame(*args, pts))
-        adds.append(M.adds_per_frame(*args, pts))
-        add_s.append(adds[-1] if get_spec(gt.object_name).symmetric else add[-1])
-        five.append(M.five_deg_five_cm_per_frame(*args))
-    cat = np.concatenate
-    return {
-        "frames": int(sum(len(e) for e in err)),
-        "mpjpe_mm": 1e3 * float(cat(err).mean()), "pa_mpjpe_mm": 1e3 * float(cat(pa).mean()),
-        "auc_j": M.pck_auc(cat(err)), "accel_mm_per_frame2": 1e3 * float(cat(acc).mean()),
-        "add_auc_10cm_pct": 100 * M.accuracy_auc(cat(add), 0.1), "adds_auc_10cm_pct": 100 * M.accuracy_auc(cat(adds), 0.1),
-        "add_s_auc_10cm_pct": 100 * M.accuracy_auc(cat(add_s), 0.1),
-        "five_deg_five_cm_pct": 100 * float(cat(five).mean()),
-    }
 
 
 # ------------------------------------------------------------------------------------------------ on disk
@@ -663,7 +615,7 @@ def from_wilor_outputs(frames: Sequence[Mapping[str, Any] | None] | Mapping[int,
     betas = []
     valid = np.zeros(num_frames, bool)
     if not flat_hand_mean and hands_mean is None:
-        from dhoi_bench.core.mano import load_mano
+        from dhoi_bench.core.hand.mano import load_mano
         hands_mean = load_mano(None, side="right" if mirrored else side).hands_mean
     M = np.diag([-1.0, 1.0, 1.0])
     for t, out in enumerate(items):

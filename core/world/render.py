@@ -47,7 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ShapeError, ValidationError
+from dhoi_bench.core.errors import ShapeError, ValidationError
 
 __all__ = ["RenderMesh", "RenderOptions", "render_frame", "save_jpeg", "vertex_normals"]
 

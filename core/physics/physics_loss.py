@@ -7,7 +7,7 @@ Per clip, a `PhysicsContext` holds everything that does not change during traini
 the clip's betas with gravity in the clip's frame, the object's mass, centre of mass, inertia and surface
 samples, and the frame rate. `clip_dynamics` turns a state trajectory into hand generalized forces
 tau (T, 51), object wrench w (T, 6) and active actuation a (T, 51) = tau + J_c^T f, where f are the contact
-forces that explain w through the gated anchors (`dhoi_bench.core.contact`). `PhysicsStats` holds the
+forces that explain w through the gated anchors (`dhoi_bench.core.physics.contact`). `PhysicsStats` holds the
 per-coordinate scales of tau and w (their GT standard deviation over the training set) and the actuation prior
 fitted on GT training actuation; `physics_terms` evaluates both losses for a batch. The loop over clips is
 over B only; everything inside is vectorised over frames.
@@ -20,14 +20,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dhoi_bench.core.contact import (active_actuation, anchor_surface_query, contact_gate, grasp_map,
+from dhoi_bench.core.physics.contact import (active_actuation, anchor_surface_query, contact_gate, grasp_map,
                                      infer_contact_forces, pose_points)
-from dhoi_bench.core.dynamics import HandDynamics
+from dhoi_bench.core.physics.dynamics import HandDynamics
 from dhoi_bench.core.errors import FormatError, MissingFileError
-from dhoi_bench.core.kinematics import finite_differences, generalized_coordinates
-from dhoi_bench.core.losses import activity_weight, coordinate_scale, l_act, l_dyn
-from dhoi_bench.core.object_dynamics import mass_properties, object_wrench
-from dhoi_bench.core.prior import ActuationPrior, PriorConfig, fit_prior
+from dhoi_bench.core.physics.kinematics import finite_differences, generalized_coordinates
+from dhoi_bench.core.physics.losses import activity_weight, coordinate_scale, l_act, l_dyn
+from dhoi_bench.core.physics.object_dynamics import mass_properties, object_wrench
+from dhoi_bench.core.physics.prior import ActuationPrior, PriorConfig, fit_prior
 from dhoi_bench.core.state import state_to_rotations
 from dhoi_bench.core.trajectory import atomic_write_bytes
 
@@ -139,7 +139,7 @@ def physics_terms(x_pred: torch.Tensor, x_gt: torch.Tensor, contexts: list[Physi
                   gt_dynamics: list[dict[str, torch.Tensor]] | None = None) -> dict[str, torch.Tensor]:
     """L_dyn and L_act averaged over the batch. x_pred, x_gt (B, T, D); contact_gt (B, T) bool.
     `gt_dynamics`: `clip_dynamics` of each x_gt[b] computed before (a training window's GT never changes, see
-    `dhoi_bench.core.train.make_physics_fn`); None = computed here."""
+    `dhoi_bench.core.model.train.make_physics_fn`); None = computed here."""
     l_d, l_a = [], []
     for b, ctx in enumerate(contexts):
         pred = clip_dynamics(x_pred[b], ctx)

@@ -25,7 +25,7 @@ import torch
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from dhoi_bench.core.anchors import FINGER_JOINTS, anchor_vertex_ids, palm_frame
+from dhoi_bench.core.hand.anchors import FINGER_JOINTS, anchor_vertex_ids, palm_frame
 from dhoi_bench.core.errors import ValidationError
 from dhoi_bench.core.trajectory import HOITrajectory
 
@@ -375,7 +375,7 @@ def s0_split(subject: int, index: int) -> str:
 
 def object_assignment(cfg: SynthConfig) -> dict[tuple[int, int], str]:
     """Object name per (subject, index): split rank k grasps catalog object k % 20 (see module docstring)."""
-    from dhoi_bench.core.objects import OBJECT_NAMES
+    from dhoi_bench.core.world.objects import OBJECT_NAMES
 
     names = OBJECT_NAMES
     out, rank = {}, {"train": 0, "val": 0, "test": 0}
@@ -416,7 +416,7 @@ def _segment_lengths(rng: np.random.Generator, cfg: SynthConfig, ending: str) ->
 def make_sequence(cfg: SynthConfig, layer_for, subject: int, index: int, object_name: str,
                   cameras: tuple[SynthCamera, ...], max_attempts: int = 60) -> SynthSequence:
     """Generate one sequence deterministically from (cfg.seed, subject, index)."""
-    from dhoi_bench.core.objects import get_spec, load_object
+    from dhoi_bench.core.world.objects import get_spec, load_object
 
     rng = np.random.default_rng([cfg.seed, subject, index])
     side = "left" if rng.random() < cfg.left_fraction else "right"
@@ -522,7 +522,7 @@ def make_sequence_or_fallback(cfg: SynthConfig, layer_for, subject: int, index: 
 
     Thin flat objects (scissors, gelatin box) have a low grasp success rate with some hand sizes.
     """
-    from dhoi_bench.core.objects import OBJECT_NAMES
+    from dhoi_bench.core.world.objects import OBJECT_NAMES
 
     start = OBJECT_NAMES.index(object_name)
     for k in range(len(OBJECT_NAMES)):
@@ -536,7 +536,7 @@ def make_sequence_or_fallback(cfg: SynthConfig, layer_for, subject: int, index: 
 def generate(cfg: SynthConfig, layer_for=None) -> Iterator[SynthSequence]:
     """All sequences of the dataset in (subject, index) order. `layer_for(side)` gives a ManoLayer."""
     if layer_for is None:
-        from dhoi_bench.core.mano import ManoLayer, load_mano
+        from dhoi_bench.core.hand.mano import ManoLayer, load_mano
 
         layers = {}
 

@@ -4,7 +4,7 @@ Glossary: T frames of a clip, J = 21 keypoints, V = 778 vertices, P object model
 
 Hand joints and vertices come from the MANO layer of each clip's side with the clip's own betas (prediction and
 ground truth each with their own). Per-frame values of every clip are concatenated before averaging, and the
-PCK / ADD(-S) curves are computed once on the pooled frames (see `dhoi_bench.core.metrics`).
+PCK / ADD(-S) curves are computed once on the pooled frames (see `dhoi_bench.core.eval.metrics`).
 """
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from dhoi_bench.core import metrics as M
+from dhoi_bench.core.eval import metrics as M
 from dhoi_bench.core.errors import ValidationError
 from dhoi_bench.core.trajectory import HOITrajectory
 
@@ -104,8 +104,8 @@ def evaluate(preds: list[HOITrajectory], gts: list[HOITrajectory], layers: dict,
 
 
 def object_info_from_meshes(root=None, n_points: int = N_MODEL_POINTS):
-    """`object_info` callable backed by `dhoi_bench.core.objects` (real meshes under `root` when present)."""
-    from dhoi_bench.core.objects import diameter, get_spec, load_object, sample_surface_points
+    """`object_info` callable backed by `dhoi_bench.core.world.objects` (real meshes under `root` when present)."""
+    from dhoi_bench.core.world.objects import diameter, get_spec, load_object, sample_surface_points
 
     cache: dict = {}
 

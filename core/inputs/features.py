@@ -5,7 +5,7 @@ P patch size [px] (the feature map's stride).
 
 Every encoder follows `VisualEncoder`: `encode(images uint8 (N, H, W, 3) RGB) -> (N, C, h, w) float32` whose map
 covers the WHOLE image (cell (i, j) is centred at pixel ((j + 0.5) W / w - 0.5, (i + 0.5) H / h - 0.5) in the
-pixel-centre-at-integer convention of `dhoi_bench.core.model`, so `grid_sample(align_corners=False)` with
+pixel-centre-at-integer convention of `dhoi_bench.core.model.network`, so `grid_sample(align_corners=False)` with
 grid = 2 (uv + 0.5) / (W, H) - 1 reads the feature under pixel uv).
 
 Backends:
@@ -49,7 +49,7 @@ __all__ = ["VisualEncoder", "Dinov2Encoder", "Dinov2Config", "DefaultEncoder", "
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
-DEFAULT_ENCODER_PATH = Path(__file__).resolve().parent / "assets" / "default_encoder.pt"
+DEFAULT_ENCODER_PATH = Path(__file__).resolve().parents[1] / "assets" / "default_encoder.pt"
 DINOV2_HUB_FILE = "dinov2_vits14_pretrain.pth"  # torch.hub's file name of the ViT-S/14 backbone weights
 
 

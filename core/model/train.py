@@ -34,9 +34,9 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, DistributedSampler
 
-from dhoi_bench.core.diffusion import Diffusion, DiffusionConfig, Sampler
+from dhoi_bench.core.model.diffusion import Diffusion, DiffusionConfig, Sampler
 from dhoi_bench.core.errors import FormatError, MissingFileError, ShapeError, ValidationError
-from dhoi_bench.core.model import ModelConfig, RefineCond, RefinementNet
+from dhoi_bench.core.model.network import ModelConfig, RefineCond, RefinementNet
 from dhoi_bench.core.state import (HAND_ROT6D, HAND_TRANS, OBJ_ROT6D, OBJ_TRANS, state_scale, state_to_trajectory,
                                    trajectory_to_state)
 from dhoi_bench.core.trajectory import HOITrajectory
@@ -166,13 +166,13 @@ def diffusion_loss(x_pred: torch.Tensor, x_gt: torch.Tensor, scale: torch.Tensor
 
 def make_physics_fn(contexts: Sequence[Any], stats: Any, use_dyn: bool = True, use_act: bool = True,
                     terms: Callable | None = None) -> PhysicsFn:
-    """Adapter from `dhoi_bench.core.physics_loss.physics_terms(x_pred, x_gt, contexts, contact_gt, stats,
+    """Adapter from `dhoi_bench.core.physics.physics_loss.physics_terms(x_pred, x_gt, contexts, contact_gt, stats,
     use_dyn, use_act)` to a `PhysicsFn`: `contexts[i]` is the PhysicsContext of `WindowDataset.pairs[i]`.
     Physics is evaluated in float64 (the dynamics' precision) and returned in the prediction's dtype. The GT
     dynamics of each window (clip, start) are computed once and kept (a window's GT never changes): about a
     fifth of a physics step saved."""
     if terms is None:
-        from dhoi_bench.core.physics_loss import clip_dynamics, physics_terms as terms
+        from dhoi_bench.core.physics.physics_loss import clip_dynamics, physics_terms as terms
     else:
         clip_dynamics = None
     cache: dict[tuple[int, int], dict[str, torch.Tensor]] = {}
@@ -449,7 +449,7 @@ def refine_clip(model: RefinementNet, y_traj: HOITrajectory, cond: ClipCond | No
     averaged with a Hann taper over each window (frames near a window's edge, where it sees one-sided context,
     count less), rot6d re-orthonormalised. Deterministic for a given `seed`. Returns y_traj with refined poses."""
     if cond is None:
-        from dhoi_bench.core.objects import keypoints, load_object
+        from dhoi_bench.core.world.objects import keypoints, load_object
         cond = ClipCond(keypoints(load_object(y_traj.object_name)))
     dev = next(model.parameters()).device
     was_training = model.training

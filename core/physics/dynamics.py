@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from dhoi_bench.core.errors import NotAvailableError, ShapeError, ValidationError, check_shape
-from dhoi_bench.core.kinematics import forward_kinematics, point_jacobian, point_positions
+from dhoi_bench.core.physics.kinematics import forward_kinematics, point_jacobian, point_positions
 
 __all__ = ["HandDynamics", "MANO_PARENTS", "NQ", "DEFAULT_GRAVITY", "DEFAULT_DENSITY", "rnea_kernel",
            "mesh_part_mass_properties", "part_surfaces"]
@@ -376,12 +376,12 @@ class HandDynamics:
 
     @classmethod
     def from_mano(cls, layer, betas, density: float = DEFAULT_DENSITY, gravity=DEFAULT_GRAVITY) -> "HandDynamics":
-        """Model of a MANO hand of shape `betas (10,)` from a `dhoi_bench.core.mano.ManoLayer`.
+        """Model of a MANO hand of shape `betas (10,)` from a `dhoi_bench.core.hand.mano.ManoLayer`.
 
-        The contact anchors are the mesh vertices of `dhoi_bench.core.anchors.anchor_vertex_ids` (the layer's tip
+        The contact anchors are the mesh vertices of `dhoi_bench.core.hand.anchors.anchor_vertex_ids` (the layer's tip
         convention plus the palm-centre vertex), each fixed to its dominant skinning joint's link.
         """
-        from dhoi_bench.core.anchors import anchor_links, anchor_vertex_ids
+        from dhoi_bench.core.hand.anchors import anchor_links, anchor_vertex_ids
 
         with torch.no_grad():
             b = torch.as_tensor(betas, dtype=torch.float64).reshape(10)
@@ -497,7 +497,7 @@ class HandDynamics:
 
     # ------------------------------------------------------------ kinematics
     def forward_kinematics(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Link frames at q (..., 51): see `dhoi_bench.core.kinematics.forward_kinematics`."""
+        """Link frames at q (..., 51): see `dhoi_bench.core.physics.kinematics.forward_kinematics`."""
         return forward_kinematics(q, self.parents, self.joints_rest)
 
     def point_positions(self, q: torch.Tensor, link_ids, offsets) -> torch.Tensor:

@@ -27,7 +27,7 @@ import numpy as np
 import trimesh
 from scipy.spatial.distance import pdist
 
-from .errors import FormatError, MissingFileError, ValidationError, check_shape
+from dhoi_bench.core.errors import FormatError, MissingFileError, ValidationError, check_shape
 
 # DexYCB `meta.yml` `ycb_ids` (1..21) -> YCB name; the label value of each object in `seg` is the same id.
 DEXYCB_YCB_IDS: Mapping[int, str] = MappingProxyType({

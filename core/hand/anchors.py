@@ -68,7 +68,7 @@ def palm_vertex_id(verts: np.ndarray, weights: np.ndarray, joints16: np.ndarray,
 
 def anchor_vertex_ids(model, tip_convention: str = "manopth") -> np.ndarray:
     """(6,) vertex ids of the anchors of a `ManoModel`: 5 tips (T, I, M, R, L) of the convention, palm centre."""
-    from dhoi_bench.core.mano import TIP_IDS
+    from dhoi_bench.core.hand.mano import TIP_IDS
 
     tips = np.asarray(TIP_IDS[tip_convention], dtype=np.int64)
     J = model.J_regressor @ model.v_template

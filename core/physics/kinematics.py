@@ -1,4 +1,4 @@
-"""Hand generalized coordinates and their time derivatives (the inputs of `dhoi_bench.core.dynamics`).
+"""Hand generalized coordinates and their time derivatives (the inputs of `dhoi_bench.core.physics.dynamics`).
 
 Glossary: `...` leading batch dims; T frames; D coordinates (51 for the hand); K points fixed on links.
 Convention (CONTRACTS.md): q (..., T, 51) = [hand_trans (3) [m], Euler ZXY (a, b, c) [rad] of the 16 MANO joints,

@@ -22,7 +22,7 @@ from __future__ import annotations
 import torch
 
 from dhoi_bench.core.errors import ShapeError, ValidationError, check_shape
-from dhoi_bench.core.prior import ActuationPrior
+from dhoi_bench.core.physics.prior import ActuationPrior
 
 __all__ = ["coordinate_scale", "l_dyn", "activity_weight", "l_act"]
 

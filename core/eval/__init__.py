@@ -1,0 +1,1 @@
+"""Evaluation: the paper's metrics, scoring of trajectory sources, calibration of simulated estimators."""

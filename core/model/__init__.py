@@ -1,0 +1,1 @@
+"""The refinement model: residual-shift diffusion, the network, training and inference, classical baselines."""

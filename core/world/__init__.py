@@ -1,0 +1,1 @@
+"""The built-in world: object catalog and meshes, the synthetic grasp-and-relocate generator, the renderer."""
