@@ -18,7 +18,7 @@ install: $(STAMP)
 
 demo: $(STAMP)
 	$(VENV)/bin/dhoi-bench data synth
-	$(VENV)/bin/dhoi-bench data features --dataset data/synth --subset test
+	$(VENV)/bin/dhoi-bench data features --root data/synth --subset test
 	$(VENV)/bin/dhoi-bench reconstruct
 
 test: $(STAMP)

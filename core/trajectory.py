@@ -9,36 +9,17 @@ reconstructions are all sources, so every downstream comparison reads the same f
 from __future__ import annotations
 
 import json
-import os
-import tempfile
-import zipfile
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
 
+from dhoi_bench.core.files import atomic_write_bytes, read_npz  # noqa: F401 (re-exported)
 from dhoi_bench.core.errors import FormatError, MissingFileError, ShapeError, ValidationError
 
 SCHEMA_VERSION = 1
 _ORTHO_TOL = 1e-4  # max |R^T R - I| entry and |det R - 1| accepted on load
-
-
-def atomic_write_bytes(path: Path, write) -> None:
-    """Call `write(file_object)` on a temporary file next to `path`, then rename it over `path`."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _check_rotations(name: str, R: np.ndarray) -> None:
@@ -186,11 +167,7 @@ class HOITrajectory:
         path = Path(path)
         if not path.is_file():
             raise MissingFileError(f"trajectory file not found: {path}")
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-        except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
-            raise FormatError(f"{path}: not a readable trajectory .npz ({exc}); rewrite it with HOITrajectory.save") from exc
+        data = dict(read_npz(path, "trajectory .npz"))
         version = int(data.pop("schema_version", -1))
         if version != SCHEMA_VERSION:
             raise FormatError(f"{path}: schema_version {version}, this dhoi-bench reads version {SCHEMA_VERSION}")

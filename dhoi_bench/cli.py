@@ -81,8 +81,19 @@ COMMANDS: list[tuple[str, str | None, type, Callable, str]] = [
 ]
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _list_task_names(parser: argparse.ArgumentParser) -> None:
+    """Append the task names to the help of a --task / --tasks option (imports the envs: only for --help)."""
+    from dhoi_bench.envs.tasks import TASK_NAMES
+
+    for action in parser._actions:
+        if action.dest in ("task", "tasks"):
+            action.help = f"{action.help}; one of: {', '.join(TASK_NAMES)}"
+
+
+def build_parser(task_names: bool = False) -> argparse.ArgumentParser:
+    """The argument parser; `task_names` lists the relocate tasks in the help of rl and sweep."""
     parser = argparse.ArgumentParser(prog="dhoi-bench", description=__doc__, allow_abbrev=False)
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
     top = parser.add_subparsers(dest="command", required=True)
     groups: dict[str, argparse._SubParsersAction] = {}
     for command, sub, cls, runner, help_text in COMMANDS:
@@ -94,17 +105,37 @@ def build_parser() -> argparse.ArgumentParser:
                     dest="subcommand", required=True)
             p = groups[command].add_parser(sub, help=help_text, allow_abbrev=False)
         add_dataclass_args(p, cls)
+        if task_names and command in ("rl", "sweep"):
+            _list_task_names(p)
         p.set_defaults(_cls=cls, _run=runner)
     return parser
 
 
+def _os_error_message(exc: OSError) -> str:
+    """One line for a failed file operation: the path, what went wrong, what to do."""
+    path = exc.filename if exc.filename is not None else "a path"
+    what = exc.strerror or type(exc).__name__
+    hint = {IsADirectoryError: "name a file, not a directory", NotADirectoryError: "a parent of it is a file, not a "
+            "directory", FileNotFoundError: "check the path (or create its directory)", PermissionError: "choose a "
+            "location you can write to"}.get(type(exc), "check the path and the option that names it")
+    return f"{path}: {what}; {hint}"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    """Run one command; every failure on bad input is one line on stderr and exit status 2 (`--debug`: traceback)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser(task_names=any(a in ("-h", "--help") for a in argv)).parse_args(argv)
     try:
         cfg = dataclass_from_args(args._cls, args)
         return int(args._run(cfg) or 0)
-    except DhoiError as exc:
-        print(f"dhoi-bench: error: {exc}", file=sys.stderr)
+    except KeyboardInterrupt:
+        print("dhoi-bench: interrupted", file=sys.stderr)
+        return 130
+    except (DhoiError, OSError) as exc:
+        if args.debug:
+            raise
+        msg = str(exc) if isinstance(exc, DhoiError) else _os_error_message(exc)
+        print(f"dhoi-bench: error: {' '.join(msg.split())}", file=sys.stderr)
         return 2
 
 

@@ -15,6 +15,15 @@ def _help(text: str, **kw):
     return field(metadata={"help": text}, **kw)
 
 
+def _check_tasks(tasks: tuple[str, ...], option: str) -> None:
+    from dhoi_bench.envs.tasks import TASK_NAMES
+
+    unknown = [t for t in tasks if t not in TASK_NAMES]
+    if unknown:
+        what = f"unknown task {unknown[0]!r}" if len(tasks) == 1 else f"unknown tasks {unknown}"
+        raise ValidationError(f"{option}: {what}; expected one of {', '.join(TASK_NAMES)}")
+
+
 def _positive(name: str, value: float) -> None:
     if value <= 0:
         raise ValidationError(f"{name}: got {value}, expected a positive value")
@@ -52,21 +61,22 @@ class DataSynthConfig:
 
 @dataclass(frozen=True)
 class DataEstimatesConfig:
-    dataset: Path = _help("dataset root")
+    root: Path = _help("dataset root (DexYCB layout)")
     out: Path = _help("output trajectory source directory")
     profile: Literal["gt", "dexycb", "hot3d"] = _help("simulated estimator profile", default="dexycb")
     seed: int = _help("random seed", default=0)
     split: str = _help("DexYCB split (s0..s3)", default="s0")
-    subset: Literal["train", "val", "test", "all"] = _help("which clips of the split", default="test")
+    subset: Literal["train", "val", "test", "eval", "all"] = _help(
+        "which clips of the split; eval = val and test, what `reconstruct --estimates` reads", default="eval")
 
 
 @dataclass(frozen=True)
 class DataFeaturesConfig:
-    dataset: Path = _help("dataset root")
+    root: Path = _help("dataset root (DexYCB layout)")
     encoder: Literal["default", "dinov2"] = _help("visual encoder", default="default")
     checkpoint: Path | None = _help("encoder weights: DINOv2 ViT-S/14 state dict or torch hub dir (required for "
                                     "dinov2); other default-encoder weights (optional)", default=None)
-    out: Path | None = _help("cache directory (DATASET/features if omitted)", default=None)
+    out: Path | None = _help("cache directory (ROOT/features if omitted)", default=None)
     split: str = _help("DexYCB split (s0..s3)", default="s0")
     subset: str = _help("subset of the split: train, val, test or all", default="all")
     device: str = _help("torch device", default="cpu")
@@ -74,7 +84,7 @@ class DataFeaturesConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    dataset: Path | None = _help("dataset root (built-in data if omitted)", default=None)
+    root: Path | None = _help("dataset root, DexYCB layout (built-in data if omitted)", default=None)
     out: Path = _help("run directory", default=Path("runs/train"))
     features: Path | None = _help("visual feature cache of the dataset (`dhoi-bench data features`); visual "
                                   "grounding reads it, and is off when omitted", default=None)
@@ -145,21 +155,23 @@ class RetargetConfig:
 class RlConfig:
     task: str = _help("task name, e.g. relocate_mug", default="relocate_mug")
     source: str = _help("gt | input | smoothing | dynamichoi | a trajectory source directory", default="gt")
-    timesteps: int = _help("PPO environment steps (default: under 10 min on 2 cores, see dhoi_bench/rl.py)",
+    timesteps: int = _help("PPO environment steps; PPO trains whole rollouts of 2048 steps, and the results row "
+                           "records the steps actually run (200k: under 10 min on 2 cores, see dhoi_bench/rl.py)",
                            default=200_000)
     seed: int = _help("random seed", default=0)
     eval_episodes: int = _help("final evaluation episodes", default=100)
     video: bool = _help("write an mp4 of evaluation episodes", default=False)
     action_mode: Literal["residual", "absolute"] = _help("RelocateEnv action mode", default="residual")
     out: Path = _help("root of the run directories (OUT/<task>/<source>/seed<S>-<hash>)", default=Path("runs/rl"))
-    results: Path = _help("results CSV the final row is appended to",
-                          default=Path("leaderboards/results/policy.csv"))
+    results: Path = _help("results CSV the final row is appended to (the committed one is "
+                          "leaderboards/results/policy.csv)", default=Path("runs/results/policy.csv"))
     resume: bool = _help("resume from the run directory's latest checkpoint when it exists", default=True)
     progress: bool = _help("show a progress bar", default=True)
 
     def __post_init__(self) -> None:
         _positive("timesteps", self.timesteps)
         _positive("eval_episodes", self.eval_episodes)
+        _check_tasks((self.task,), "--task")
 
 
 @dataclass(frozen=True)
@@ -173,17 +185,20 @@ class SweepConfig:
     action_mode: Literal["residual", "absolute"] = _help("RelocateEnv action mode", default="residual")
     workers: int = _help("local worker processes (1 = sequential)", default=1)
     out: Path = _help("root of the run directories", default=Path("runs/rl"))
-    results: Path = _help("results CSV (runs with a row there are skipped)",
-                          default=Path("leaderboards/results/policy.csv"))
+    results: Path = _help("results CSV (runs with a row there are skipped)", default=Path("runs/results/policy.csv"))
 
     def __post_init__(self) -> None:
         for name in ("timesteps", "eval_episodes", "workers"):
             _positive(name, getattr(self, name))
         if not (self.tasks and self.sources and self.seeds):
             raise ValidationError("SweepConfig: tasks, sources and seeds each need at least one value")
+        _check_tasks(self.tasks, "--tasks")
 
 
 @dataclass(frozen=True)
 class LeaderboardConfig:
-    results: Path = _help("results directory", default=Path("leaderboards/results"))
-    out: Path = _help("output directory", default=Path("leaderboards"))
+    results: Path = _help("results directory (the committed results: leaderboards/results)",
+                          default=Path("runs/results"))
+    out: Path = _help("output directory (the committed tables: leaderboards)", default=Path("runs/leaderboard"))
+    skip_bad_rows: bool = _help("build the tables even when some results rows cannot be read (they are "
+                                "skipped and counted); without it such a file is an error", default=False)

@@ -1,7 +1,7 @@
 """Leaderboard tables (markdown, CSV, LaTeX) and a success-vs-MPJPE plot, built from stored results.
 
 Inputs under the results directory (`--results`, default `leaderboards/results/`):
-- `*.csv` directly in it with the policy header (`dhoi_bench.rl.RESULT_COLUMNS`), e.g. `policy.csv` that
+- `*.csv` directly in it with the policy header (`dhoi_bench.results.RESULT_COLUMNS`), e.g. `policy.csv` that
   `dhoi-bench rl` / `sweep` append to. Other CSV files are ignored with a message.
 - `reconstruction/*.json`, each in the format `dhoi-bench reconstruct` writes to `runs/.../metrics.json`:
   `{"rows": {method: {metric: value}}, "dataset": name, ...}` (copy the file there, e.g. as
@@ -37,7 +37,7 @@ import numpy as np
 
 from dhoi_bench.core.errors import FormatError, MissingFileError
 from dhoi_bench.core.trajectory import atomic_write_bytes
-from dhoi_bench.rl import RESULT_COLUMNS, read_results
+from dhoi_bench.results import read_results
 
 SOURCE_ORDER: tuple[str, ...] = ("gt", "input", "smoothing", "dynamichoi")
 SR_METRICS: tuple[tuple[str, str], ...] = (("sr10", "SR@10"), ("sr5", "SR@5"), ("sr3", "SR@3"))
@@ -76,18 +76,29 @@ def load_reconstruction(results: Path) -> dict[str, dict[str, dict[str, float]]]
     return out
 
 
-def load_policy(results: Path) -> list[dict[str, Any]]:
-    """Policy rows of every results CSV directly under `results` (files by name, rows in file order)."""
+def load_policy(results: Path, skip_bad_rows: bool = False) -> tuple[list[dict[str, Any]], list[str]]:
+    """(policy rows of every results CSV directly under `results`, files by name, rows in file order; the lines
+    skipped). A CSV whose first line is another table's header is ignored with a message; an empty, binary or
+    damaged policy file is a `FormatError` (with `skip_bad_rows`, its unreadable rows are skipped instead)."""
     rows: list[dict[str, Any]] = []
-    header = ",".join(RESULT_COLUMNS)
+    skipped: list[str] = []
     for path in sorted(Path(results).glob("*.csv")):
-        with open(path, newline="") as f:
+        with open(path, "rb") as f:
             first = f.readline().strip()
-        if first != header:
-            print(f"leaderboard: {path} is not a policy results file (header {first[:60]!r}); ignored")
+        try:
+            foreign = bool(first) and not first.decode("utf-8").startswith("task,")
+        except UnicodeDecodeError:
+            foreign = False  # binary: read_results reports it
+        if foreign:
+            print(f"leaderboard: {path} is not a policy results file (header {first[:60].decode()!r}); ignored")
             continue
-        rows += read_results(path)
-    return rows
+        got = read_results(path, skip_bad_rows=skip_bad_rows)
+        if not got.rows and not got.skipped:
+            raise FormatError(f"{path}: a policy results file with no rows (empty or truncated); restore it or "
+                              "remove it from the results directory")
+        rows += got.rows
+        skipped += got.skipped
+    return rows, skipped
 
 
 # -------------------------------------------------------------------------------------------- formatting
@@ -310,14 +321,24 @@ def _write_bytes(path: Path, data: bytes) -> Path:
     return path
 
 
-def build_leaderboard(results: Path, out: Path) -> list[Path]:
-    """Write every table (and the plot) of the module docstring; returns the paths written."""
+def build_leaderboard(results: Path, out: Path, skip_bad_rows: bool = False) -> list[Path]:
+    """Write every table (and the plot) of the module docstring; returns the paths written.
+
+    Nothing is written unless every input reads cleanly (with `skip_bad_rows`, unreadable policy rows are skipped
+    and counted on stdout)."""
     results, out = Path(results), Path(out)
     if not results.is_dir():
         raise MissingFileError(f"results directory {results} not found; run `dhoi-bench rl` / `sweep` (policy rows) "
                                "or copy reconstruction metrics.json files to RESULTS/reconstruction/")
     recon = load_reconstruction(results)
-    rows = load_policy(results)
+    rows, skipped = load_policy(results, skip_bad_rows)
+    if not recon and not rows:
+        raise MissingFileError(f"{results}: no policy results (*.csv) and no reconstruction/*.json; nothing to "
+                               "tabulate")
+    if skipped:
+        print(f"leaderboard: skipped {len(skipped)} unreadable results rows (--skip-bad-rows):")
+        for where in skipped:
+            print(f"  {where}")
     written = reconstruction_tables(recon, out) + policy_tables(rows, out)
     plot = success_plot(rows, recon, out)
     return written + ([plot] if plot is not None else [])

@@ -61,17 +61,20 @@ def _feature_dir(cfg: ReconstructConfig, ckpt: Path) -> Path | None:
     path = Path(cfg.features) if cfg.features is not None else Path(cfg.root or DEFAULT_ROOT) / "features"
     if not path.is_dir():
         raise MissingFileError(f"checkpoint {ckpt.name} was trained with visual grounding and needs cached features: "
-                               f"{path} not found; compute them with `dhoi-bench data features --dataset ROOT` or "
+                               f"{path} not found; compute them with `dhoi-bench data features --root ROOT` or "
                                "pass --features DIR")
     return path
 
 
-def _estimates(cfg: ReconstructConfig, clips, desc: str):
+def _estimates(cfg: ReconstructConfig, clips, desc: str, subset: str):
     if cfg.estimates is not None:
         source = load_source(cfg.estimates)
         missing = [c.clip_id for c in clips if c.clip_id not in set(source.clip_ids)]
         if missing:
-            raise MissingFileError(f"{cfg.estimates}: no estimates for {len(missing)} clips, e.g. {missing[:3]}")
+            raise MissingFileError(f"--estimates {cfg.estimates}: no estimates for {len(missing)} of the {len(clips)} "
+                                   f"{subset} clips of split s0 (e.g. {', '.join(missing[:3])}); reconstruct reads the "
+                                   f"val and test clips: write both with `dhoi-bench data estimates --root ROOT "
+                                   f"--subset eval --out {cfg.estimates}`")
         return [source.load(c.clip_id) for c in clips]
     from dhoi_bench.core.inputs.estimators import SimulatedEstimator
 
@@ -120,8 +123,8 @@ def reconstruct(cfg: ReconstructConfig) -> dict:
     test = _clips(cfg, "test")
     val = _clips(cfg, "val")
     gts = [c.trajectory for c in test]
-    inputs = _estimates(cfg, test, "estimates (test)")
-    val_inputs = _estimates(cfg, val, "estimates (val)")
+    inputs = _estimates(cfg, test, "estimates (test)", "test")
+    val_inputs = _estimates(cfg, val, "estimates (val)", "val")
     window = tune_window(val_inputs, [c.trajectory for c in val],
                          lambda p, g: evaluate(p, g, layers, info)["mpjpe_mm"]) if val else 11
     smoothed = [smooth_trajectory(y, window) for y in inputs]

@@ -2,7 +2,7 @@
 
 One *run* = one (task, trajectory source, seed, action mode, budget): SB3 PPO on a `DummyVecEnv` of training-mode
 `RelocateEnv`s, then a deterministic evaluation over seeded evaluation-mode episodes giving SR@10/5/3, then one
-row appended to the results CSV (`RESULT_COLUMNS`).
+row appended to the results CSV (`dhoi_bench.results.RESULT_COLUMNS`).
 
 Trajectory sources (`SOURCE_DIRS`): `gt` = the task's built-in held-out reference (`make_task(name)` default);
 `input`, `smoothing`, `dynamichoi` = the trajectory source directories `dhoi-bench reconstruct` writes (relative to
@@ -41,24 +41,21 @@ when tensorboard is installed), `evaluations.csv` (periodic evaluations), `eval.
 """
 from __future__ import annotations
 
-import csv
-import fcntl
 import hashlib
-import io
 import json
 import os
 import subprocess
 import time
-from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable
 
 import numpy as np
 
 from dhoi_bench.configs import RlConfig
-from dhoi_bench.core.errors import FormatError, MissingFileError, ValidationError
+from dhoi_bench.core.errors import MissingFileError, ValidationError
 from dhoi_bench.core.trajectory import atomic_write_bytes
+from dhoi_bench.results import append_csv, append_result_row
 
 SOURCE_DIRS: dict[str, Path | None] = {
     "gt": None,  # the task's built-in held-out reference
@@ -69,10 +66,6 @@ SOURCE_DIRS: dict[str, Path | None] = {
 EVAL_SEED = 1_000_000
 PERIODIC_EVAL_SEED = 2_000_000
 VIDEO_EPISODES = 2
-RESULT_COLUMNS: tuple[str, ...] = ("task", "source", "seed", "action_mode", "timesteps", "wall_time_s", "commit",
-                                   "config_hash", "sr10", "sr5", "sr3", "eval_episodes")
-_INT_COLUMNS = ("seed", "timesteps", "eval_episodes")
-_FLOAT_COLUMNS = ("wall_time_s", "sr10", "sr5", "sr3")
 
 
 @dataclass(frozen=True)
@@ -262,7 +255,7 @@ def _callbacks(cfg: RlConfig, hp: PpoSettings, rdir: Path, source: Path | None, 
                                       cfg.action_mode, hp.eval_episodes, PERIODIC_EVAL_SEED)
                 for k in ("sr10", "sr5", "sr3"):
                     self.logger.record(f"eval/{k}", res[k])
-                _append_csv(rdir / "evaluations.csv", ("timesteps", "sr10", "sr5", "sr3"),
+                append_csv(rdir / "evaluations.csv", ("timesteps", "sr10", "sr5", "sr3"),
                             {"timesteps": n, **{k: res[k] for k in ("sr10", "sr5", "sr3")}})
             if n // hp.checkpoint_every > self._last_ckpt // hp.checkpoint_every:
                 self._last_ckpt = n
@@ -316,7 +309,10 @@ def _logger(rdir: Path, segment: int):
 
 
 def train_policy(cfg: RlConfig, hp: PpoSettings = PpoSettings(), results: Path | None = None) -> dict[str, Any]:
-    """Train (or resume) one run, evaluate it, append its row to `results` (default `cfg.results`); return the row."""
+    """Train (or resume) one run, evaluate it, append its row to `results` (default `cfg.results`); return the row.
+
+    The row's `timesteps` is the requested budget (the run's identity); `timesteps_run` the environment steps PPO
+    actually took (whole rollouts of `n_envs * n_steps`, so at least the budget)."""
     import torch
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv
@@ -340,103 +336,8 @@ def train_policy(cfg: RlConfig, hp: PpoSettings = PpoSettings(), results: Path |
     res = evaluate_policy(lambda o: model.predict(o, deterministic=True)[0], cfg.task, source, cfg.action_mode,
                           cfg.eval_episodes, EVAL_SEED, rdir / "eval.mp4" if cfg.video else None)
     row = {"task": cfg.task, "source": cfg.source, "seed": cfg.seed, "action_mode": cfg.action_mode,
-           "timesteps": cfg.timesteps, "wall_time_s": wall0 + time.perf_counter() - t_start, "commit": git_commit(),
+           "timesteps": cfg.timesteps, "timesteps_run": int(model.num_timesteps), "wall_time_s": wall0 + time.perf_counter() - t_start, "commit": git_commit(),
            "config_hash": config_hash(cfg, hp), "sr10": res["sr10"], "sr5": res["sr5"], "sr3": res["sr3"],
            "eval_episodes": cfg.eval_episodes}
     append_result_row(Path(results) if results is not None else Path(cfg.results), row)
     return row
-
-
-# ------------------------------------------------------------------------------------------ results table
-@contextmanager
-def _locked(path: Path, exclusive: bool) -> Iterator[None]:
-    """Hold an fcntl lock on `path`.lock (a separate file, so readers never see a half-replaced table)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path.with_name(path.name + ".lock"), "a+") as lock:
-        fcntl.flock(lock.fileno(), fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
-        try:
-            yield
-        finally:
-            fcntl.flock(lock.fileno(), fcntl.LOCK_UN)
-
-
-def _format(value: Any, column: str) -> str:
-    if column in ("sr10", "sr5", "sr3"):
-        return f"{float(value):.4f}"
-    if column == "wall_time_s":
-        return f"{float(value):.1f}"
-    return str(value)
-
-
-def _csv_line(values: list[str]) -> str:
-    buf = io.StringIO()
-    csv.writer(buf, lineterminator="\n").writerow(values)
-    return buf.getvalue()
-
-
-def _append_csv(path: Path, columns: tuple[str, ...], row: dict[str, Any]) -> None:
-    """Append one row under an exclusive lock: one write() of the whole line, then fsync."""
-    missing = [c for c in columns if c not in row]
-    if missing:
-        raise ValidationError(f"results row for {path}: missing columns {missing}")
-    header = _csv_line(list(columns))
-    line = _csv_line([_format(row[c], c) for c in columns])
-    with _locked(path, exclusive=True):
-        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-        try:
-            size = os.fstat(fd).st_size
-            if size == 0:
-                line = header + line
-            else:
-                with open(path, "r", newline="") as f:
-                    first = f.readline()
-                if first != header:
-                    raise FormatError(f"{path}: header {first.strip()!r} differs from {header.strip()!r}; "
-                                      "write to another --results file")
-                with open(path, "rb") as f:
-                    f.seek(size - 1)
-                    if f.read(1) != b"\n":  # a writer died mid-line: start a fresh line
-                        line = "\n" + line
-            os.write(fd, line.encode())
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
-def append_result_row(path: Path, row: dict[str, Any]) -> None:
-    """Append one `RESULT_COLUMNS` row to the results CSV; safe under concurrent writers (processes, hosts on a
-    POSIX-locking file system)."""
-    _append_csv(Path(path), RESULT_COLUMNS, row)
-
-
-def read_results(path: Path) -> list[dict[str, Any]]:
-    """Rows of a results CSV (typed: ints, floats), in file order. Lines that do not parse are skipped with a
-    warning (only a writer killed mid-line leaves one)."""
-    path = Path(path)
-    if not path.is_file():
-        return []
-    with _locked(path, exclusive=False):
-        text = path.read_text()
-    reader = csv.reader(io.StringIO(text))
-    header = next(reader, None)
-    if header is None:
-        return []
-    if tuple(header) != RESULT_COLUMNS:
-        raise FormatError(f"{path}: header {header} is not the policy results header {list(RESULT_COLUMNS)}")
-    rows = []
-    for lineno, values in enumerate(reader, start=2):
-        if not values:
-            continue
-        try:
-            if len(values) != len(RESULT_COLUMNS):
-                raise ValueError(f"{len(values)} fields")
-            row: dict[str, Any] = dict(zip(RESULT_COLUMNS, values))
-            for c in _INT_COLUMNS:
-                row[c] = int(row[c])
-            for c in _FLOAT_COLUMNS:
-                row[c] = float(row[c])
-        except ValueError as exc:
-            print(f"warning: {path}:{lineno}: skipped a malformed results line ({exc})")
-            continue
-        rows.append(row)
-    return rows

@@ -1,6 +1,6 @@
 """Grids of `dhoi-bench rl` runs: tasks x sources x seeds, locally or on a Ray cluster.
 
-Every run appends its own row to the shared results CSV (under a file lock, `dhoi_bench.rl.append_result_row`),
+Every run appends its own row to the shared results CSV (under a file lock, `dhoi_bench.results.append_result_row`),
 so a sweep is resumable: a grid point whose config hash (`dhoi_bench.rl.config_hash`) already has a row is
 skipped, and an interrupted run resumes from its run directory's checkpoint.
 
@@ -19,8 +19,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from dhoi_bench.configs import RlConfig, SweepConfig
-from dhoi_bench.core.errors import NotAvailableError, ValidationError
-from dhoi_bench.rl import PpoSettings, config_hash, read_results, resolve_source, train_policy
+from dhoi_bench.core.errors import NotAvailableError
+from dhoi_bench.results import read_results
+from dhoi_bench.rl import PpoSettings, config_hash, resolve_source, train_policy
 
 
 @dataclass(frozen=True)
@@ -41,7 +42,7 @@ def grid(cfg: SweepConfig) -> list[RlConfig]:
 
 def pending(cfg: SweepConfig, hp: PpoSettings = PpoSettings()) -> tuple[list[RlConfig], list[str]]:
     """(runs without a results row, config hashes of those that have one)."""
-    done = {r["config_hash"] for r in read_results(cfg.results)}
+    done = {r["config_hash"] for r in read_results(cfg.results).rows}
     todo, skipped = [], []
     for run in grid(cfg):
         h = config_hash(run, hp)
@@ -60,11 +61,6 @@ def _run_one(run: RlConfig, hp: PpoSettings, cwd: str | None = None) -> dict[str
 
 def run_sweep(cfg: SweepConfig, hp: PpoSettings = PpoSettings()) -> SweepReport:
     """Run every pending grid point (see the module docstring); return what ran and what was skipped."""
-    from dhoi_bench.envs.tasks import TASKS
-
-    unknown = [t for t in cfg.tasks if t not in TASKS]
-    if unknown:
-        raise ValidationError(f"sweep: unknown tasks {unknown}; expected some of {', '.join(TASKS)}")
     for source in cfg.sources:  # fail before the first run, not in the middle of the grid
         resolve_source(source)
     todo, skipped = pending(cfg, hp)

@@ -25,7 +25,7 @@ def build_pairs(cfg: TrainConfig):
     from dhoi_bench.core.world.objects import keypoints
     from dhoi_bench.core.model.train import ClipPair
 
-    root = Path(cfg.dataset) if cfg.dataset is not None else BUILTIN_DATA
+    root = Path(cfg.root) if cfg.root is not None else BUILTIN_DATA
     data = DexYCB(root, split=cfg.split, subset="train")
     # Several independent estimate realisations per clip: one fixed noise draw per clip is memorised.
     estimators = [SimulatedEstimator(cfg.estimator_profile, seed=cfg.seed + 1000 * k) for k in range(cfg.estimate_seeds)]

@@ -19,6 +19,7 @@ from typing import Any, Literal, Sequence
 import mujoco
 import numpy as np
 
+from dhoi_bench.core.files import read_npz
 from dhoi_bench.core.errors import FormatError, MissingFileError, ShapeError, ValidationError
 import dhoi_bench.retarget.constants as C
 from dhoi_bench.retarget.adroit import forward_sites, hand_model, hand_object_model, site_ids
@@ -122,7 +123,7 @@ class RobotReference:
         path = Path(path)
         if not path.is_file():
             raise MissingFileError(f"robot reference {path} does not exist")
-        with np.load(path, allow_pickle=False) as z:
+        with read_npz(path, "robot reference") as z:
             missing = [k for k in ("format_version", "robot_qpos", "robot_keypoints", "object_pose", "pregrasp_step",
                                    "contact", "fps", "object_mirrored", "table_from_clip", "scale", "source",
                                    "clip_id", "config_hash", "joint_names") if k not in z.files]

@@ -1,7 +1,7 @@
 """Train the shipped DynamicHOI checkpoint `core/assets/dynamichoi_default.pt` on the default built-in dataset.
 
     .venv/bin/dhoi-bench data synth                       # the default built-in dataset (data/synth)
-    .venv/bin/dhoi-bench data features --dataset data/synth   # default-encoder feature cache (data/synth/features)
+    .venv/bin/dhoi-bench data features --root data/synth   # default-encoder feature cache (data/synth/features)
     .venv/bin/python scripts/train_default_model.py       # trains runs/default, writes the asset
 
 Runs `dhoi-bench train` with the `TrainConfig` defaults (simulated `dexycb` estimates, 4 estimate draws per clip,
@@ -41,7 +41,7 @@ def main() -> None:
                     help="feature cache (`dhoi-bench data features`) for visual grounding; 'none' = no grounding")
     args = ap.parse_args()
     features = None if args.features.lower() == "none" else Path(args.features)
-    cfg = replace(TrainConfig(), dataset=args.dataset, out=args.out, steps=args.steps, features=features,
+    cfg = replace(TrainConfig(), root=args.dataset, out=args.out, steps=args.steps, features=features,
                   use_dyn=args.physics, use_act=args.physics)
     train(cfg)
     write_asset(args.out / CKPT_NAME, args.asset)

@@ -46,7 +46,7 @@ def test_data_estimates_gt_profile_reproduces_ground_truth(tiny_synth, tmp_path)
     from dhoi_bench.core.trajectory import load_source
 
     out = tmp_path / "gt"
-    assert main(["data", "estimates", "--dataset", str(tiny_synth), "--profile", "gt", "--subset", "all",
+    assert main(["data", "estimates", "--root", str(tiny_synth), "--profile", "gt", "--subset", "all",
                  "--out", str(out)]) == 0
     source = load_source(out)
     clips = list(DexYCB(tiny_synth, split="s0", subset="all"))

@@ -217,7 +217,7 @@ def test_features_command_on_one_sequence(tmp_path, default_encoder, tiny_synth)
 
     root = tiny_synth
     clips = DexYCB(root, "s0", "all")
-    cfg = DataFeaturesConfig(dataset=root, encoder="default", out=tmp_path / "feat")
+    cfg = DataFeaturesConfig(root=root, encoder="default", out=tmp_path / "feat")
     assert run(cfg) == 0
     files = sorted((tmp_path / "feat").glob("*.npz"))
     assert len(files) == len(clips)
@@ -225,4 +225,4 @@ def test_features_command_on_one_sequence(tmp_path, default_encoder, tiny_synth)
     assert feats.shape == (clips[0].num_frames, default_encoder.dim, 30, 40)
     assert meta["encoder_id"] == DefaultEncoder.encoder_id and meta["weights_hash"] == default_encoder.weights_hash
     with pytest.raises(ValidationError, match="--checkpoint"):
-        run(DataFeaturesConfig(dataset=root, encoder="dinov2", out=tmp_path / "feat"))
+        run(DataFeaturesConfig(root=root, encoder="dinov2", out=tmp_path / "feat"))

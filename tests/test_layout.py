@@ -16,7 +16,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE_DIRS = {"dhoi_bench": REPO / "dhoi_bench", "dhoi_bench.core": REPO / "core",
                 "dhoi_bench.retarget": REPO / "retarget", "dhoi_bench.envs": REPO / "envs"}
-FOUNDATION = {"errors", "rotations", "trajectory", "state"}
+FOUNDATION = {"errors", "files", "rotations", "trajectory", "state"}
 # Rank of each `core` subpackage: a module may import its own subpackage and those of strictly lower rank.
 CORE_RANK = {"": 0, "hand": 1, "physics": 2, "world": 2, "inputs": 3, "data": 3, "model": 4, "eval": 4}
 

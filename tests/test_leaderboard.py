@@ -37,7 +37,7 @@ def _rows() -> list[dict]:
     for (source, task), values in SR.items():
         for seed, v in enumerate(values):
             rows.append({"task": task, "source": source, "seed": seed, "action_mode": "residual",
-                         "timesteps": 300000, "wall_time_s": 360.0, "commit": "c" * 40, "config_hash": "h" * 12,
+                         "timesteps": 300000, "timesteps_run": 301056, "wall_time_s": 360.0, "commit": "c" * 40, "config_hash": "abcdef012345",
                          "sr10": v, "sr5": v / 2, "sr3": v / 4, "eval_episodes": 100})
     # a stale earlier row of gt/mug/seed 0 (the last row of a run counts), and a second budget with one seed
     rows.insert(0, {**rows[0], "sr10": 0.1, "sr5": 0.0, "sr3": 0.0})

@@ -24,7 +24,7 @@ def test_train_then_reconstruct(tiny_split, tmp_path):
     from dhoi_bench.core.trajectory import load_source
 
     run = tmp_path / "train"
-    assert main(["train", "--dataset", str(tiny_split), "--out", str(run), "--max-clips", "3", "--steps", "3",
+    assert main(["train", "--root", str(tiny_split), "--out", str(run), "--max-clips", "3", "--steps", "3",
                  "--width", "16", "--layers", "1", "--heads", "2", "--batch-size", "2", "--no-progress"]) == 0
     out = tmp_path / "rec"
     assert main(["reconstruct", "--root", str(tiny_split), "--checkpoint", str(run / "checkpoint.pt"),
@@ -62,7 +62,7 @@ def test_grounding_checkpoint_needs_and_reads_features(tiny_split, tmp_path):
     feats = tmp_path / "features"
     _write_feature_cache(tiny_split, feats)
     run = tmp_path / "train"
-    assert main(["train", "--dataset", str(tiny_split), "--out", str(run), "--features", str(feats), "--max-clips", "2",
+    assert main(["train", "--root", str(tiny_split), "--out", str(run), "--features", str(feats), "--max-clips", "2",
                  "--steps", "2", "--width", "16", "--layers", "1", "--heads", "2", "--batch-size", "2",
                  "--no-progress"]) == 0
     args = ["reconstruct", "--root", str(tiny_split), "--checkpoint", str(run / "checkpoint.pt"), "--out",
@@ -83,3 +83,31 @@ def test_shipped_checkpoint_grounds_on_the_default_encoder():
     assert "optimizer" not in ck and ck["step"] == ck["config"]["steps"]
     assert ck["model_config"]["grounding"] and ck["model_config"]["feature_dim"] == DefaultEncoder().dim
     assert ck["config"]["features"] and not any(str(v).startswith("/") for v in ck["config"].values())
+
+
+def test_reconstruct_on_corrupt_estimates_is_one_line(tiny_split, tmp_path, capsys):
+    est = tmp_path / "est"
+    assert main(["data", "estimates", "--root", str(tiny_split), "--out", str(est)]) == 0
+    capsys.readouterr()
+    victim = sorted(est.glob("*.npz"))[0]
+    raw = bytearray(victim.read_bytes())
+    raw[len(raw) // 3] ^= 0xFF
+    victim.write_bytes(bytes(raw))
+    rc = main(["reconstruct", "--root", str(tiny_split), "--estimates", str(est), "--out", str(tmp_path / "r")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err.count("\n") == 0 and victim.name in err and "corrupt" in err
+
+
+def test_estimates_with_defaults_cover_what_reconstruct_reads(tiny_split, tmp_path, capsys):
+    from dhoi_bench.core.data.dexycb import DexYCB
+    from dhoi_bench.core.trajectory import load_source
+
+    est = tmp_path / "est"
+    assert main(["data", "estimates", "--root", str(tiny_split), "--out", str(est)]) == 0
+    wanted = {c.clip_id for subset in ("val", "test") for c in DexYCB(tiny_split, split="s0", subset=subset)}
+    assert set(load_source(est).clip_ids) == wanted
+    (est / f"{sorted(wanted)[0]}.npz").unlink()
+    capsys.readouterr()
+    rc = main(["reconstruct", "--root", str(tiny_split), "--estimates", str(est), "--out", str(tmp_path / "r")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err.count("\n") == 0 and "--subset eval" in err and "no estimates for 1 of" in err

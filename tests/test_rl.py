@@ -14,8 +14,8 @@ import pytest
 
 from dhoi_bench.configs import RlConfig
 from dhoi_bench.core.errors import FormatError, MissingFileError
-from dhoi_bench.rl import (EVAL_SEED, RESULT_COLUMNS, PpoSettings, append_result_row, config_hash, evaluate_policy,
-                           read_results, resolve_source, run_dir, train_policy)
+from dhoi_bench.results import RESULT_COLUMNS, append_result_row, read_results
+from dhoi_bench.rl import EVAL_SEED, PpoSettings, config_hash, evaluate_policy, resolve_source, run_dir, train_policy
 
 TINY = PpoSettings(n_envs=2, n_steps=64, batch_size=64, n_epochs=2, eval_every=128, eval_episodes=1,
                    checkpoint_every=128)
@@ -35,7 +35,7 @@ def tiny_run(tmp_path_factory):
 
 def test_tiny_run_writes_a_valid_results_row(tiny_run):
     cfg, row = tiny_run
-    rows = read_results(cfg.results)
+    rows = read_results(cfg.results).rows
     assert len(rows) == 1
     got = rows[0]
     assert tuple(got) == RESULT_COLUMNS
@@ -75,7 +75,7 @@ def test_resume_continues_from_the_checkpoint(tiny_run, tmp_path):
     state = json.loads((dst / "state.json").read_text())
     assert state["num_timesteps"] == 384
     assert [d.name for d in (dst / "logs").iterdir()] == ["from000000256"]  # the one segment started at 256
-    assert [r["timesteps"] for r in read_results(longer.results)] == [384]
+    assert [r["timesteps"] for r in read_results(longer.results).rows] == [384]
 
 
 def test_named_source_missing_is_a_clear_error(tmp_path, monkeypatch):
@@ -89,7 +89,7 @@ def test_named_source_missing_is_a_clear_error(tmp_path, monkeypatch):
 
 def _row(i: int, writer: int) -> dict:
     return {"task": "relocate_mug", "source": f"dir,with \"quotes\" {writer}", "seed": i, "action_mode": "residual",
-            "timesteps": 1000 + i, "wall_time_s": 1.5 * i, "commit": "x" * 40, "config_hash": f"{writer:02d}{i:010d}",
+            "timesteps": 1000 + i, "timesteps_run": 2048, "wall_time_s": 1.5 * i, "commit": "x" * 40, "config_hash": f"{writer:02d}{i:010d}",
             "sr10": 0.5, "sr5": 0.25, "sr3": 0.125, "eval_episodes": 8}
 
 
@@ -109,7 +109,7 @@ def test_concurrent_writers_never_corrupt_the_table(tmp_path):
         assert p.exitcode == 0
     lines = path.read_text().splitlines()
     assert len(lines) == 1 + 2 * n and lines[0] == ",".join(RESULT_COLUMNS)
-    rows = read_results(path)
+    rows = read_results(path).rows
     assert len(rows) == 2 * n
     for w in range(2):
         mine = [r for r in rows if r["source"] == f"dir,with \"quotes\" {w}"]

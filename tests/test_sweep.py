@@ -4,7 +4,8 @@ from __future__ import annotations
 import pytest
 
 from dhoi_bench.configs import SweepConfig
-from dhoi_bench.rl import PpoSettings, read_results
+from dhoi_bench.results import read_results
+from dhoi_bench.rl import PpoSettings
 from dhoi_bench.sweep import grid, run_sweep
 
 TINY = PpoSettings(n_envs=1, n_steps=64, batch_size=64, n_epochs=1, eval_every=0, checkpoint_every=64)
@@ -26,18 +27,18 @@ def test_local_sweep_runs_the_grid_and_resumes(tmp_path):
     cfg = _cfg(tmp_path)
     report = run_sweep(cfg, TINY)
     assert [r["seed"] for r in report.ran] == [0, 1] and report.skipped == ()
-    rows = read_results(cfg.results)
+    rows = read_results(cfg.results).rows
     assert sorted(r["seed"] for r in rows) == [0, 1]
     again = run_sweep(cfg, TINY)
     assert again.ran == () and len(again.skipped) == 2
-    assert len(read_results(cfg.results)) == 2
+    assert len(read_results(cfg.results).rows) == 2
 
 
 def test_local_process_pool(tmp_path):
     cfg = _cfg(tmp_path, workers=2)
     report = run_sweep(cfg, TINY)
     assert [r["seed"] for r in report.ran] == [0, 1]
-    assert sorted(r["seed"] for r in read_results(cfg.results)) == [0, 1]
+    assert sorted(r["seed"] for r in read_results(cfg.results).rows) == [0, 1]
 
 
 def test_ray_sweep(tmp_path):
@@ -47,7 +48,7 @@ def test_ray_sweep(tmp_path):
         cfg = _cfg(tmp_path, ray_address="auto")
         report = run_sweep(cfg, TINY)
         assert sorted(r["seed"] for r in report.ran) == [0, 1]
-        assert sorted(r["seed"] for r in read_results(cfg.results)) == [0, 1]
+        assert sorted(r["seed"] for r in read_results(cfg.results).rows) == [0, 1]
     finally:
         ray.shutdown()
 

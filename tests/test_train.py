@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import csv
 import os
+import random
 import socket
+import zipfile
 
 import numpy as np
 import pytest
@@ -22,8 +24,9 @@ from dhoi_bench.core.model.diffusion import Diffusion, DiffusionConfig
 from dhoi_bench.core.errors import ShapeError, ValidationError
 from dhoi_bench.core.model.network import ModelConfig, RefinementNet
 from dhoi_bench.core.state import state_scale, trajectory_to_state
-from dhoi_bench.core.model.train import (CKPT_NAME, LOG_NAME, ClipCond, ClipPair, WindowDataset, batch_cond, collate,
-                                   diffusion_loss, load_model, refine_clip, train, window_starts)
+from dhoi_bench.core.model.train import (CKPT_NAME, LOG_NAME, ClipCond, ClipPair, WindowDataset, _restore_rng,
+                                         batch_cond, collate, diffusion_loss, load_checkpoint, load_model,
+                                         refine_clip, save_checkpoint, train, window_starts)
 from dhoi_bench.core.trajectory import HOITrajectory
 
 KP = np.array([[x, y, z] for x in (-0.04, 0.04) for y in (-0.04, 0.04) for z in (-0.06, 0.06)] + [[0, 0, 0]])
@@ -166,6 +169,61 @@ def test_resume_gives_identical_next_step_losses(tmp_path):
     assert [int(r["step"]) for r in rows] == [1, 2, 3, 4, 5, 6]
 
 
+def _draws() -> tuple:
+    """The next numbers of the torch, numpy (normal: uses the cached Gaussian) and python RNGs."""
+    return torch.rand(4).tolist(), np.random.normal(size=3).tolist(), [random.random() for _ in range(3)]
+
+
+def _rename_in_pickle(path, old: bytes, new: bytes) -> None:
+    """Rewrite the pickle inside a torch zip checkpoint with a module path renamed (as another numpy wrote it)."""
+    with zipfile.ZipFile(path) as z:
+        entries = [(info, z.read(info.filename)) for info in z.infolist()]
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_STORED) as z:
+        for info, data in entries:
+            z.writestr(info, data.replace(old, new) if info.filename.endswith("data.pkl") else data)
+
+
+def test_checkpoint_is_weights_only_and_restores_rng_exactly(tmp_path):
+    model = RefinementNet(ModelConfig(width=32, layers=1, heads=2))
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 1.0)
+    for p in model.parameters():
+        p.grad = torch.ones_like(p)
+    opt.step()  # AdamW state (exp_avg, step) in the optimizer state dict
+    torch.manual_seed(5), np.random.seed(5), random.seed(5)
+    np.random.normal()  # numpy now holds a cached Gaussian (has_gauss = 1)
+    path = save_checkpoint(tmp_path / CKPT_NAME, model, opt, sched, 7, _cfg(tmp_path), model.cfg, DiffusionConfig())
+    assert torch.serialization.get_unsafe_globals_in_checkpoint(path) == []  # plain torch weights_only reads it
+    expected = _draws()
+    ck = load_checkpoint(path)
+    _restore_rng(ck["rng"])
+    assert _draws() == expected
+    assert ck["step"] == 7 and ck["config"]["out"] == str(tmp_path)
+    opt2 = torch.optim.AdamW(RefinementNet(model.cfg).parameters(), lr=1e-3)
+    opt2.load_state_dict(ck["optimizer"])
+    torch.testing.assert_close(opt2.state_dict()["state"][0]["exp_avg"], opt.state_dict()["state"][0]["exp_avg"])
+
+
+@pytest.mark.parametrize("numpy_path", ["numpy._core", "numpy.core"])
+def test_checkpoint_with_legacy_numpy_rng_state_still_loads(tmp_path, numpy_path):
+    """Checkpoints written before the weights_only-safe format hold np.random.get_state() (a tuple with a uint32
+    array), under numpy 2 (numpy._core...) or numpy 1.x (numpy.core...)."""
+    torch.manual_seed(3), np.random.seed(3), random.seed(3)
+    np.random.normal()
+    legacy = {"model": {}, "step": 2, "model_config": {}, "diffusion_config": {}, "config": None,
+              "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
+                      "cuda": None}}
+    path = tmp_path / "old.pt"
+    torch.save(legacy, path)
+    if numpy_path == "numpy.core":
+        _rename_in_pickle(path, b"numpy._core.multiarray", b"numpy.core.multiarray")
+    assert f"{numpy_path}.multiarray._reconstruct" in torch.serialization.get_unsafe_globals_in_checkpoint(path)
+    expected = _draws()
+    ck = load_checkpoint(path)
+    _restore_rng(ck["rng"])
+    assert _draws() == expected
+
+
 def _ddp_worker(rank, world, port, out, result_dir):
     os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE=str(world),
                       LOCAL_RANK=str(rank))
@@ -187,7 +245,7 @@ def test_ddp_two_cpu_processes_on_gloo(tmp_path, monkeypatch):
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     monkeypatch.syspath_prepend(root)  # spawn children get our sys.path and import this module as tests.test_train
     mp.spawn(_ddp_worker, args=(2, _free_port(), str(tmp_path / "run"), str(tmp_path)), nprocs=2, join=True)
-    r0, r1 = (torch.load(tmp_path / f"rank{r}.pt", weights_only=False) for r in (0, 1))
+    r0, r1 = (torch.load(tmp_path / f"rank{r}.pt", weights_only=True) for r in (0, 1))
     assert r0["world"] == r1["world"] == 2 and len(r0["history"]) == len(r1["history"]) == 2
     assert r0["history"][0]["loss"] != r1["history"][0]["loss"]  # different shards / noise per rank
     torch.testing.assert_close(r0["params"], r1["params"])  # gradients were all-reduced

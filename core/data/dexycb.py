@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import os
 import re
-import zipfile
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -51,6 +50,7 @@ import numpy as np
 import torch
 import yaml
 
+from dhoi_bench.core.files import read_npz
 from dhoi_bench.core.errors import FormatError, MissingFileError, ValidationError
 from dhoi_bench.core.rotations import axis_angle_to_matrix
 from dhoi_bench.core.trajectory import HOITrajectory
@@ -129,16 +129,10 @@ def read_labels(path: Path, keys: Sequence[str] = ("seg", "pose_y", "pose_m", "j
     path = Path(path)
     if not path.is_file():
         raise MissingFileError(f"DexYCB label file not found: {path}")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            missing = [k for k in keys if k not in z.files]
-            if missing:
-                raise FormatError(f"{path}: label file lacks keys {missing} (has {sorted(z.files)})")
-            out = {k: z[k] for k in keys}
-    except FormatError:
-        raise
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as exc:
-        raise FormatError(f"{path}: not a readable DexYCB label .npz ({type(exc).__name__}: {exc})") from exc
+    out = dict(read_npz(path, "DexYCB label file", keys))
+    missing = [k for k in keys if k not in out]
+    if missing:
+        raise FormatError(f"{path}: label file lacks keys {missing} (has {sorted(out)})")
     for k, v in out.items():
         expected = _LABEL_SHAPES.get(k)
         if k == "seg":

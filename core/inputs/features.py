@@ -91,6 +91,20 @@ def state_dict_hash(state: dict[str, torch.Tensor]) -> str:
     return h.hexdigest()
 
 
+def _load_weights(path: Path, what: str) -> object:
+    """torch.load(path, weights_only=True): tensors and plain containers only, so a pickle that would call
+    anything else is refused before it runs; FormatError naming the file and what it was meant to be."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is a format problem
+        text = " ".join(str(exc).split())
+        if "Weights only load failed" in text:  # torch's advice to allow the global is dropped on purpose
+            refused = re.findall(r"GLOBAL ([\w.]+)", text)
+            text = (f"refused to load {', '.join(refused) or 'an object outside the weights-only allow-list'}; "
+                    f"nothing in it was run")
+        raise FormatError(f"{path}: not a readable {what} ({type(exc).__name__}: {text[:300]})") from exc
+
+
 def _strict_check(model: nn.Module, state: dict, source: str, optional: tuple[str, ...] = ()) -> dict:
     """Compare `state` with `model.state_dict()`: FormatError listing missing / unexpected / mis-shaped keys."""
     if not isinstance(state, dict) or not all(isinstance(k, str) for k in state):
@@ -280,10 +294,7 @@ class Dinov2Encoder:
     def from_checkpoint(cls, path: str | os.PathLike, **kw) -> "Dinov2Encoder":
         """Load a ViT-S/14 state dict (official naming) from a file or a torch hub directory, strictly."""
         file = _resolve_dinov2_path(Path(path))
-        try:
-            state = torch.load(file, map_location="cpu", weights_only=True)
-        except Exception as exc:  # noqa: BLE001 - any unreadable file is a format problem
-            raise FormatError(f"{file}: not a readable torch state dict ({type(exc).__name__}: {exc})") from exc
+        state = _load_weights(file, "torch state dict")
         model = Dinov2ViT()
         state = _strict_check(model, state, str(file), optional=("mask_token",))
         model.load_state_dict(state, strict="mask_token" in state)
@@ -368,10 +379,7 @@ class DefaultEncoder:
             if not path.is_file():
                 raise MissingFileError(f"default encoder weights not found: {path}; rebuild them with "
                                        "`python scripts/train_default_encoder.py` (see its docstring)")
-            try:
-                ckpt = torch.load(path, map_location="cpu", weights_only=True)
-            except Exception as exc:  # noqa: BLE001
-                raise FormatError(f"{path}: not a readable default-encoder checkpoint ({exc})") from exc
+            ckpt = _load_weights(path, "default-encoder checkpoint")
             if not isinstance(ckpt, dict) or "state_dict" not in ckpt:
                 raise FormatError(f"{path}: expected a dict with 'state_dict' (and 'dim', 'meta')")
             net = DefaultEncoderNet(int(ckpt.get("dim", 32)))

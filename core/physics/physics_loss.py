@@ -23,6 +23,7 @@ import torch
 from dhoi_bench.core.physics.contact import (active_actuation, anchor_surface_query, contact_gate, grasp_map,
                                      infer_contact_forces, pose_points)
 from dhoi_bench.core.physics.dynamics import HandDynamics
+from dhoi_bench.core.files import read_npz
 from dhoi_bench.core.errors import FormatError, MissingFileError
 from dhoi_bench.core.physics.kinematics import finite_differences, generalized_coordinates
 from dhoi_bench.core.physics.losses import activity_weight, coordinate_scale, l_act, l_dyn
@@ -111,7 +112,7 @@ class PhysicsStats:
         if not path.is_file():
             raise MissingFileError(f"physics statistics not found: {path} (fit them with fit_physics_stats)")
         try:
-            with np.load(path) as z:
+            with read_npz(path, "physics statistics") as z:
                 tau, w = torch.as_tensor(z["tau_scale"]), torch.as_tensor(z["w_scale"])
         except (KeyError, ValueError, OSError) as exc:
             raise FormatError(f"{path}: malformed physics statistics ({exc})") from exc

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from scipy.special import gammaln
 
+from dhoi_bench.core.files import read_npz
 from dhoi_bench.core.errors import FormatError, MissingFileError, ShapeError, ValidationError, check_shape
 
 __all__ = ["FAMILIES", "PriorConfig", "ActuationPrior", "fit_prior"]
@@ -130,7 +131,7 @@ class ActuationPrior:
         path = Path(path)
         if not path.is_file():
             raise MissingFileError(f"actuation prior not found: {path} (fit one with fit_prior(...).save(path))")
-        with np.load(path, allow_pickle=False) as z:
+        with read_npz(path, "actuation prior") as z:
             missing = {"format", "family", "mu", "sigma", "nu"} - set(z.files)
             if missing:
                 raise FormatError(f"{path}: missing keys {sorted(missing)}")

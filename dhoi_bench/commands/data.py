@@ -17,7 +17,9 @@ def estimates(cfg) -> int:
     from dhoi_bench.core.data.dexycb import DexYCB
     from dhoi_bench.core.inputs.estimators import write_estimates
 
-    clips = list(DexYCB(cfg.dataset, split=cfg.split, subset=cfg.subset))
+    subsets = ("val", "test") if cfg.subset == "eval" else (cfg.subset,)
+    clips = [c for subset in subsets for c in DexYCB(cfg.root, split=cfg.split, subset=subset)]
     write_estimates(clips, cfg.profile, cfg.out, cfg.seed)
-    print(f"wrote {len(clips)} clips ({cfg.profile} profile, seed {cfg.seed}) to {cfg.out}")
+    print(f"wrote {len(clips)} clips ({'+'.join(subsets)} of {cfg.split}, {cfg.profile} profile, seed {cfg.seed}) "
+          f"to {cfg.out}")
     return 0

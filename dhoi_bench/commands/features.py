@@ -18,10 +18,10 @@ def run(cfg: DataFeaturesConfig) -> int:
     from dhoi_bench.core.data.dexycb import DexYCB
     from dhoi_bench.core.inputs.features import cache_features, make_encoder
 
-    ds = DexYCB(cfg.dataset, cfg.split, cfg.subset)
+    ds = DexYCB(cfg.root, cfg.split, cfg.subset)
     encoder = make_encoder(cfg.encoder, cfg.checkpoint, device=cfg.device)
-    out = Path(cfg.out) if cfg.out is not None else Path(cfg.dataset) / "features"
-    print(f"{len(ds)} clips of {cfg.dataset} ({cfg.split}/{cfg.subset}) -> {out} "
+    out = Path(cfg.out) if cfg.out is not None else Path(cfg.root) / "features"
+    print(f"{len(ds)} clips of {cfg.root} ({cfg.split}/{cfg.subset}) -> {out} "
           f"[{encoder.encoder_id}, C = {encoder.dim}, weights {encoder.weights_hash[:12]}]")
     for clip in tqdm(ds, total=len(ds), desc="clips", unit="clip"):
         cache_features(clip, encoder, out)

@@ -6,8 +6,14 @@ from dhoi_bench.configs import HandExportConfig, HandInfoConfig
 
 def info(cfg: HandInfoConfig) -> int:
     """Print the statistics of the bundled (or a real) MANO hand."""
+    from dhoi_bench.core.errors import ValidationError
     from dhoi_bench.core.hand.mano import hand_statistics, load_mano
 
+    name = cfg.mano_path.name.upper() if cfg.mano_path is not None and cfg.mano_path.suffix else ""
+    named = "right" if "RIGHT" in name else "left" if "LEFT" in name else None
+    if named is not None and named != cfg.side:
+        raise ValidationError(f"--mano-path {cfg.mano_path} is the {named} hand's file but --side is {cfg.side}; "
+                              f"pass --side {named}, or the directory holding both files")
     model = load_mano(cfg.mano_path, side=cfg.side)
     source = str(cfg.mano_path) if cfg.mano_path else "bundled dhoi-bench hand"
     print(f"hand model: {source} ({cfg.side})")

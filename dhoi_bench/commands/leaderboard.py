@@ -8,6 +8,6 @@ def run(cfg: LeaderboardConfig) -> int:
     """Write the reconstruction and policy tables (markdown, CSV, LaTeX) and the plot under `cfg.out`."""
     from dhoi_bench.leaderboard import build_leaderboard
 
-    for path in build_leaderboard(cfg.results, cfg.out):
+    for path in build_leaderboard(cfg.results, cfg.out, cfg.skip_bad_rows):
         print(f"wrote {path}")
     return 0

@@ -1,0 +1,215 @@
+"""The policy results table: one CSV row per run, its schema, validated appends and reads.
+
+Columns (`RESULT_COLUMNS`, in file order):
+
+| column | type | range |
+|---|---|---|
+| task, source, action_mode, commit, config_hash | str | non-empty; action_mode residual or absolute; config_hash 12 hex digits |
+| seed | int | any |
+| timesteps | int | > 0, the requested budget (part of the run's identity) |
+| timesteps_run | int | >= timesteps, environment steps PPO actually took (whole rollouts); empty in files written before it existed |
+| wall_time_s | float | finite, >= 0 |
+| sr10, sr5, sr3 | float | finite fractions in [0, 1], sr10 >= sr5 >= sr3 |
+| eval_episodes | int | > 0 |
+
+Every row is validated when written (`append_result_row` raises `ValidationError`) and when read (`read_results`
+raises `FormatError` naming the line, or with `skip_bad_rows=True` skips and counts it). Appends are atomic and
+safe under concurrent writers: one `write()` of the whole line under an fcntl lock on `<file>.lock`, then fsync.
+"""
+from __future__ import annotations
+
+import csv
+import fcntl
+import io
+import math
+import os
+import re
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator
+
+from dhoi_bench.core.errors import FormatError, ValidationError
+
+RESULT_COLUMNS: tuple[str, ...] = ("task", "source", "seed", "action_mode", "timesteps", "timesteps_run",
+                                   "wall_time_s", "commit", "config_hash", "sr10", "sr5", "sr3", "eval_episodes")
+# Header of files written before `timesteps_run` was recorded; still read (timesteps_run = None).
+LEGACY_COLUMNS: tuple[str, ...] = tuple(c for c in RESULT_COLUMNS if c != "timesteps_run")
+SR_COLUMNS = ("sr10", "sr5", "sr3")
+_INT_COLUMNS = ("seed", "timesteps", "timesteps_run", "eval_episodes")
+_FLOAT_COLUMNS = ("wall_time_s", *SR_COLUMNS)
+_STR_COLUMNS = ("task", "source", "action_mode", "commit", "config_hash")
+_HASH = re.compile(r"[0-9a-f]{12}")
+
+
+@dataclass(frozen=True)
+class ResultsFile:
+    """What `read_results` read: the valid rows in file order and the lines it skipped ('path:line: why')."""
+
+    rows: tuple[dict[str, Any], ...]
+    skipped: tuple[str, ...]
+
+
+def validate_row(row: dict[str, Any]) -> None:
+    """Raise `ValidationError` naming the column when `row` breaks the schema (module docstring)."""
+    missing = [c for c in RESULT_COLUMNS if c not in row]
+    if missing:
+        raise ValidationError(f"results row: missing columns {missing}")
+    for c in _STR_COLUMNS:
+        if not isinstance(row[c], str) or not row[c]:
+            raise ValidationError(f"results row: {c} = {row[c]!r}, expected a non-empty string")
+    if row["action_mode"] not in ("residual", "absolute"):
+        raise ValidationError(f"results row: action_mode = {row['action_mode']!r}, expected residual or absolute")
+    if not _HASH.fullmatch(row["config_hash"]):
+        raise ValidationError(f"results row: config_hash = {row['config_hash']!r}, expected 12 hex digits")
+    for c in _INT_COLUMNS:
+        v = row[c]
+        if c == "timesteps_run" and v is None:
+            continue
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ValidationError(f"results row: {c} = {v!r}, expected an integer")
+    for c in ("timesteps", "eval_episodes"):
+        if row[c] <= 0:
+            raise ValidationError(f"results row: {c} = {row[c]}, expected > 0")
+    if row["timesteps_run"] is not None and row["timesteps_run"] < row["timesteps"]:
+        raise ValidationError(f"results row: timesteps_run = {row['timesteps_run']} is below the budget "
+                              f"timesteps = {row['timesteps']}")
+    for c in _FLOAT_COLUMNS:
+        v = row[c]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValidationError(f"results row: {c} = {v!r}, expected a finite number")
+    if row["wall_time_s"] < 0:
+        raise ValidationError(f"results row: wall_time_s = {row['wall_time_s']}, expected >= 0")
+    for c in SR_COLUMNS:
+        if not 0.0 <= row[c] <= 1.0:
+            raise ValidationError(f"results row: {c} = {row[c]}, expected a fraction in [0, 1] (not percent)")
+    if not row["sr10"] >= row["sr5"] >= row["sr3"]:
+        raise ValidationError(f"results row: sr10 >= sr5 >= sr3 fails ({row['sr10']}, {row['sr5']}, {row['sr3']}): "
+                              "a tighter threshold cannot succeed more often")
+
+
+@contextmanager
+def locked(path: Path, exclusive: bool) -> Iterator[None]:
+    """Hold an fcntl lock on `path`.lock (a separate file, so readers never see a half-replaced table)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "a+") as lock:
+        fcntl.flock(lock.fileno(), fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock.fileno(), fcntl.LOCK_UN)
+
+
+def _format(value: Any, column: str) -> str:
+    if value is None:
+        return ""
+    if column in SR_COLUMNS:
+        return f"{float(value):.4f}"
+    if column == "wall_time_s":
+        return f"{float(value):.1f}"
+    return str(value)
+
+
+def _csv_line(values: list[str]) -> str:
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerow(values)
+    return buf.getvalue()
+
+
+def append_csv(path: Path, columns: tuple[str, ...], row: dict[str, Any]) -> None:
+    """Append one row under an exclusive lock: one write() of the whole line, then fsync."""
+    missing = [c for c in columns if c not in row]
+    if missing:
+        raise ValidationError(f"results row for {path}: missing columns {missing}")
+    header = _csv_line(list(columns))
+    line = _csv_line([_format(row[c], c) for c in columns])
+    with locked(path, exclusive=True):
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+        try:
+            size = os.fstat(fd).st_size
+            if size == 0:
+                line = header + line
+            else:
+                with open(path, "rb") as f:
+                    first = f.readline().decode("utf-8", errors="replace")
+                    f.seek(size - 1)
+                    last = f.read(1)
+                if first != header:
+                    raise FormatError(f"{path}: header {first.strip()[:80]!r} differs from {header.strip()!r}; "
+                                      "write to another --results file")
+                if last != b"\n":  # a writer died mid-line: start a fresh line
+                    line = "\n" + line
+            os.write(fd, line.encode())
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def append_result_row(path: Path, row: dict[str, Any]) -> None:
+    """Validate `row` and append it to the results CSV; safe under concurrent writers (processes, hosts on a
+    POSIX-locking file system)."""
+    validate_row(row)
+    append_csv(Path(path), RESULT_COLUMNS, row)
+
+
+def _parse(values: list[str], columns: tuple[str, ...]) -> dict[str, Any]:
+    if len(values) != len(columns):
+        raise ValueError(f"{len(values)} fields, expected {len(columns)}")
+    row: dict[str, Any] = dict(zip(columns, values))
+    row.setdefault("timesteps_run", "")
+    for c in _INT_COLUMNS:
+        row[c] = None if c == "timesteps_run" and row[c] == "" else int(row[c])
+    for c in _FLOAT_COLUMNS:
+        row[c] = float(row[c])
+    row = {c: row[c] for c in RESULT_COLUMNS}
+    validate_row(row)
+    return row
+
+
+def read_results(path: Path, skip_bad_rows: bool = False) -> ResultsFile:
+    """The rows of a results CSV (typed and validated), in file order; a missing file has none.
+
+    Raises:
+        FormatError: the file is not UTF-8 text, has another header, or has a row that does not parse or breaks
+            the schema (naming the line) - unless `skip_bad_rows`, which skips and reports such rows.
+    """
+    path = Path(path)
+    if not path.is_file():
+        return ResultsFile((), ())
+    with locked(path, exclusive=False):
+        raw = path.read_bytes()
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise FormatError(f"{path}: not a results CSV (not UTF-8 text at byte {exc.start}); restore it from git or "
+                          "point --results at another directory") from exc
+    if not text.strip():
+        raise FormatError(f"{path}: empty results file (no header, no rows); restore it from git or delete it")
+    reader = csv.reader(io.StringIO(text))
+    try:
+        header = tuple(next(reader, ()))
+    except csv.Error as exc:
+        raise FormatError(f"{path}: not a results CSV ({exc})") from exc
+    if header not in (RESULT_COLUMNS, LEGACY_COLUMNS):
+        raise FormatError(f"{path}: header {list(header)[:4]}... is not the policy results header "
+                          f"{','.join(RESULT_COLUMNS)}")
+    rows, skipped = [], []
+    for lineno in range(2, 1 << 62):
+        try:
+            values = next(reader)
+        except StopIteration:
+            break
+        except csv.Error as exc:
+            values, err = None, exc
+        if values == []:
+            continue
+        try:
+            if values is None:
+                raise ValueError(str(err))
+            rows.append(_parse(values, header))
+        except (ValueError, ValidationError) as exc:
+            where = f"{path}:{lineno}: {exc}"
+            if not skip_bad_rows:
+                raise FormatError(f"{where}; fix or delete the line, or pass --skip-bad-rows") from exc
+            skipped.append(where)
+    return ResultsFile(tuple(rows), tuple(skipped))
