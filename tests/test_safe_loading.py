@@ -161,3 +161,38 @@ def test_cli_hand_info_refuses_a_hostile_mano_file(tmp_path, marker, capsys):
     assert out == ""
     assert err.count("\n") == 1 and err.startswith("dhoi-bench: error: ") and str(evil) in err
     assert "not a MANO model file" in err
+
+
+# ------------------------------------------------------------------------------------------ HO3D meta pickles
+@pytest.mark.parametrize("kind", ["os.system", "exec"])
+def test_ho3d_meta_pickle_with_payload_is_refused_before_it_runs(tmp_path, marker, kind):
+    from dhoi_bench.core.data.ho3d import read_meta
+
+    path = tmp_path / "0000.pkl"
+    path.write_bytes(pickle.dumps({"handPose": np.zeros(48), "evil": _Payload(kind, marker)}, protocol=2))
+    with pytest.raises(FormatError, match="not an HO3D meta file"):
+        read_meta(path)
+
+
+def test_ho3d_meta_of_plain_arrays_loads(tmp_path):
+    from dhoi_bench.core.data.ho3d import read_meta
+
+    path = tmp_path / "0000.pkl"
+    path.write_bytes(pickle.dumps({"handPose": np.arange(48.0), "objName": "006_mustard_bottle"}, protocol=2))
+    meta = read_meta(path)
+    assert meta["objName"] == "006_mustard_bottle" and np.array_equal(meta["handPose"], np.arange(48.0))
+
+
+# ----------------------------------------------------------------------------------------------------- umask
+def test_atomic_writes_honour_the_umask(tmp_path):
+    from dhoi_bench.core.files import atomic_write_bytes
+
+    old = os.umask(0o027)
+    try:
+        atomic_write_bytes(tmp_path / "a.bin", lambda f: f.write(b"x"))
+        os.umask(0o022)
+        atomic_write_bytes(tmp_path / "b.bin", lambda f: f.write(b"x"))
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.bin").stat().st_mode & 0o777 == 0o640
+    assert (tmp_path / "b.bin").stat().st_mode & 0o777 == 0o644

@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import io
 import os
-import pickle
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -50,6 +49,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from dhoi_bench.core.files import DataUnpickler
 from dhoi_bench.core.errors import FormatError, MissingFileError, ValidationError
 from dhoi_bench.core.rotations import axis_angle_to_matrix
 from dhoi_bench.core.trajectory import HOITrajectory
@@ -106,22 +106,17 @@ def _rodrigues(aa: np.ndarray) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------------------------- files
-class _Py2Unpickler(pickle.Unpickler):
-    """Reads Python-2 pickles of numpy arrays under numpy 2 (numpy.core -> numpy._core)."""
-
-    def find_class(self, module: str, name: str) -> Any:
-        if module.startswith("numpy.core") and int(np.__version__.split(".")[0]) >= 2:
-            module = "numpy._core" + module[len("numpy.core"):]
-        return super().find_class(module, name)
-
-
 def read_meta(path: str | os.PathLike) -> dict[str, Any]:
     """One HO3D meta pickle (latin1) as a dict; `MissingFileError` / `FormatError` naming the path."""
     path = Path(path)
     if not path.is_file():
         raise MissingFileError(f"HO3D meta file not found: {path}")
     try:
-        data = _Py2Unpickler(io.BytesIO(path.read_bytes()), encoding="latin1").load()
+        data = DataUnpickler(io.BytesIO(path.read_bytes()), path, what="an HO3D meta file holds only numpy arrays "
+                             "and plain containers, so this is not an HO3D meta file",
+                             fix="pass the HO3D-v2 meta/*.pkl files as released").load()
+    except FormatError:
+        raise
     except Exception as exc:  # truncated, not a pickle
         raise FormatError(f"{path}: not a readable HO3D meta pickle ({type(exc).__name__}: {exc})") from exc
     if not isinstance(data, dict):

@@ -20,14 +20,7 @@ from anatomical parameters, not the licensed MANO model: right hand with fingers
 """
 from __future__ import annotations
 
-import _compat_pickle
-import builtins
-import codecs
-import collections
-import copyreg
 import dataclasses
-import functools
-import importlib
 import importlib.resources
 import io
 import pickle
@@ -38,6 +31,7 @@ import numpy as np
 import scipy.sparse
 import torch
 
+from dhoi_bench.core.files import DataUnpickler
 from dhoi_bench.core.errors import FormatError, MissingFileError, ShapeError, ValidationError, check_shape
 from dhoi_bench.core.rotations import axis_angle_to_matrix
 
@@ -167,64 +161,20 @@ def _plain(value: Any, key: str, path: Path) -> Any:
     return value.to_array(key, path) if isinstance(value, _ChumpyStandIn) else value
 
 
-def _numpy_core_module(name: str) -> Any:
-    """numpy's `_core.<name>` (numpy >= 2) or `core.<name>` (numpy 1.x), whichever this numpy has."""
-    try:
-        return importlib.import_module(f"numpy._core.{name}")
-    except ImportError:  # numpy 1.x
-        return importlib.import_module(f"numpy.core.{name}")
-
-
-@functools.lru_cache(maxsize=1)
-def _mano_globals() -> dict[tuple[str, str], Any]:
-    """Every (module, name) a MANO pickle may name, after Python-2 names are mapped (`_compat_pickle`), and the
-    object it resolves to. Data constructors only: containers, numpy arrays / dtypes / scalars, scipy csc/csr."""
-    multiarray, numeric = _numpy_core_module("multiarray"), _numpy_core_module("numeric")
-    allowed: dict[tuple[str, str], Any] = {
-        ("builtins", n): getattr(builtins, n)
-        for n in ("object", "set", "frozenset", "list", "dict", "tuple", "slice", "complex", "bytearray", "bytes",
-                  "str", "int", "float", "bool")
-    }
-    allowed[("copyreg", "_reconstructor")] = copyreg._reconstructor  # protocol 0/1 instances: cls.__new__
-    allowed[("_codecs", "encode")] = codecs.encode  # bytes in a protocol 0-2 pickle written by Python 3
-    allowed[("collections", "OrderedDict")] = collections.OrderedDict
-    for core in ("numpy.core", "numpy._core"):
-        allowed[(f"{core}.multiarray", "_reconstruct")] = multiarray._reconstruct
-        allowed[(f"{core}.multiarray", "scalar")] = multiarray.scalar
-        allowed[(f"{core}.numeric", "_frombuffer")] = numeric._frombuffer  # protocol 5 arrays
-    allowed[("numpy", "ndarray")] = np.ndarray
-    allowed[("numpy", "dtype")] = np.dtype
-    for module in ("scipy.sparse", "scipy.sparse.csc", "scipy.sparse.csr", "scipy.sparse._csc", "scipy.sparse._csr"):
-        for name in ("csc_matrix", "csr_matrix", "csc_array", "csr_array"):
-            if hasattr(scipy.sparse, name):
-                allowed[(module, name)] = getattr(scipy.sparse, name)
-    return allowed
-
-
-class _ManoUnpickler(pickle.Unpickler):
-    """Unpickler that admits only what a MANO file holds (`_mano_globals`) and maps chumpy classes to stand-ins.
-
-    Any other class or function (`os.system`, `builtins.exec`, ...) is refused in `find_class`, before the pickle
-    can call it: a `FormatError` naming the file and the refused `module.name`.
-    """
+class _ManoUnpickler(DataUnpickler):
+    """`DataUnpickler` that also maps chumpy classes to stand-ins: anything else a MANO file cannot hold
+    (`os.system`, `builtins.exec`, ...) is refused before the pickle can call it, naming the file."""
 
     def __init__(self, file: io.BytesIO, path: Path) -> None:
-        super().__init__(file, encoding="latin1")
-        self.path = path
+        super().__init__(file, path, what="a MANO model file holds only numpy arrays, scipy sparse matrices and "
+                         "chumpy objects, so this is not a MANO model file",
+                         fix="pass MANO_RIGHT.pkl / MANO_LEFT.pkl from https://mano.is.tue.mpg.de or a file "
+                         "written by `dhoi-bench hand export`")
 
     def find_class(self, module: str, name: str) -> Any:
         if module == "chumpy" or module.startswith("chumpy."):
             return type(name, (_ChumpyStandIn,), {"__module__": module})
-        key = _compat_pickle.NAME_MAPPING.get((module, name))  # Python-2 names (__builtin__, copy_reg)
-        if key is None:
-            key = (_compat_pickle.IMPORT_MAPPING.get(module, module), name)
-        found = _mano_globals().get(key)
-        if found is None:
-            raise FormatError(f"{self.path}: refused to load {module}.{name}: a MANO model file holds only numpy "
-                              f"arrays, scipy sparse matrices and chumpy objects, so this is not a MANO model file "
-                              f"(nothing in it was run); pass MANO_RIGHT.pkl / MANO_LEFT.pkl from "
-                              f"https://mano.is.tue.mpg.de or a file written by `dhoi-bench hand export`")
-        return found
+        return super().find_class(module, name)
 
 
 def _read_pickle(path: Path) -> dict:
@@ -302,7 +252,7 @@ def load_mano(path: str | Path | None = None, side: str = "right") -> ManoModel:
 
     Real MANO pickles are read without chumpy (chumpy objects become numpy arrays, the sparse J_regressor
     becomes dense), by an unpickler that admits only numpy arrays / dtypes / scalars, scipy csc/csr matrices,
-    chumpy stand-ins and plain containers (`_mano_globals`). Left-hand fix: the released MANO_LEFT.pkl has shapedirs[:, 0, :] with the wrong sign (it
+    chumpy stand-ins and plain containers (`dhoi_bench.core.files.data_pickle_globals`). Left-hand fix: the released MANO_LEFT.pkl has shapedirs[:, 0, :] with the wrong sign (it
     equals the right file's column, although the left hand is the x-mirror of the right one). As smplx and
     manotorch users do, when side == "left" and MANO_RIGHT.pkl sits next to the left file, the column is negated
     if it is (close to) equal to the right file's: sum |left[:, 0] - right[:, 0]| < 1.

@@ -25,7 +25,6 @@ import math
 import os
 import random
 import re
-import tempfile
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -36,6 +35,7 @@ import torch
 from torch.utils.data import Dataset, DistributedSampler
 
 from dhoi_bench.core.model.diffusion import Diffusion, DiffusionConfig, Sampler
+from dhoi_bench.core.files import atomic_write_bytes
 from dhoi_bench.core.errors import FormatError, MissingFileError, ShapeError, ValidationError
 from dhoi_bench.core.model.network import ModelConfig, RefineCond, RefinementNet
 from dhoi_bench.core.state import (HAND_ROT6D, HAND_TRANS, OBJ_ROT6D, OBJ_TRANS, state_scale, state_to_trajectory,
@@ -268,14 +268,7 @@ def save_checkpoint(path: Path, model: torch.nn.Module, optimizer, scheduler, st
         "config": None if cfg is None else _plain(cfg), "model_config": asdict(model_cfg),
         "diffusion_config": asdict(diffusion_cfg),
     }
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(payload, tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    atomic_write_bytes(path, lambda f: torch.save(payload, f))
     return path
 
 
