@@ -33,11 +33,11 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+import pandas as pd
 
 from dhoi_bench.core.errors import FormatError, MissingFileError
 from dhoi_bench.core.trajectory import atomic_write_bytes
-from dhoi_bench.results import read_results
+from dhoi_bench.results import RUN_KEY, read_results, results_frame
 
 SOURCE_ORDER: tuple[str, ...] = ("gt", "input", "smoothing", "dynamichoi")
 SR_METRICS: tuple[tuple[str, str], ...] = (("sr10", "SR@10"), ("sr5", "SR@5"), ("sr3", "SR@3"))
@@ -196,33 +196,30 @@ def _task_key(task: str) -> tuple[int, str]:
 
 def aggregate_policy(rows: list[dict[str, Any]], metric: str) -> dict[tuple[str, int], dict[str, Any]]:
     """{(action_mode, timesteps): {"tasks": [...], "sources": [...], "cells": {(source, task|"mean"):
-    (mean, std | None, n_seeds)}}} with success in percent (see the module docstring)."""
-    last: dict[tuple, float] = {}
-    for r in rows:  # the last row of a run wins
-        last[(r["action_mode"], r["timesteps"], r["source"], r["task"], r["seed"])] = 100.0 * float(r[metric])
-    groups: dict[tuple[str, int], dict[tuple[str, str], dict[int, float]]] = defaultdict(lambda: defaultdict(dict))
-    for (mode, steps, source, task, seed), v in last.items():
-        groups[(mode, steps)][(source, task)][seed] = v
+    (mean, std | None, n_seeds)}}} with success in percent (see the module docstring), by pandas groupby over
+    the typed results frame (`dhoi_bench.results.results_frame`)."""
+    if not rows:
+        return {}
+    df = results_frame(rows).drop_duplicates(RUN_KEY, keep="last")  # the last row of a run wins
+    df = df.assign(value=100.0 * df[metric].astype("float64"))
     out = {}
-    for key in sorted(groups):
-        g = groups[key]
-        tasks = sorted({t for _, t in g}, key=_task_key)
-        sources = sorted({s for s, _ in g}, key=_source_key)
-        cells: dict[tuple[str, str], tuple[float, float | None, int]] = {}
-        for (source, task), by_seed in g.items():
-            cells[(source, task)] = _stats(list(by_seed.values()))
-        for source in sources:
-            seeds = set.intersection(*(set(g.get((source, t), {})) for t in tasks))
-            per_seed = [float(np.mean([g[(source, t)][s] for t in tasks])) for s in sorted(seeds)]
-            if per_seed:
-                cells[(source, "mean")] = _stats(per_seed)
-        out[key] = {"tasks": tasks, "sources": sources, "cells": cells}
+    for (mode, steps), g in df.groupby(["action_mode", "timesteps"], sort=True):
+        tasks = sorted(g["task"].unique(), key=_task_key)
+        sources = sorted(g["source"].unique(), key=_source_key)
+        cells: dict[tuple[str, str], tuple[float, float | None, int]] = {
+            (source, task): _stats(c) for (source, task), c in g.groupby(["source", "task"])["value"]}
+        by_seed = g.pivot_table(index=["source", "seed"], columns="task", values="value", aggfunc="last")
+        complete = by_seed.reindex(columns=tasks).dropna()  # seeds that have every task of the table
+        for source, per_seed in complete[tasks].mean(axis=1).groupby(level="source"):
+            cells[(source, "mean")] = _stats(per_seed)
+        out[(mode, int(steps))] = {"tasks": tasks, "sources": sources, "cells": cells}
     return out
 
 
-def _stats(values: list[float]) -> tuple[float, float | None, int]:
-    a = np.asarray(values, dtype=np.float64)
-    return float(a.mean()), (float(a.std(ddof=1)) if a.size > 1 else None), int(a.size)
+def _stats(values: pd.Series) -> tuple[float, float | None, int]:
+    """(mean, sample std or None for one value, count)."""
+    n = int(values.size)
+    return float(values.mean()), (float(values.std(ddof=1)) if n > 1 else None), n
 
 
 def _fmt_cell(cell: tuple[float, float | None, int] | None) -> str:

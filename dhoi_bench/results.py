@@ -12,7 +12,8 @@ Columns (`RESULT_COLUMNS`, in file order):
 | sr10, sr5, sr3 | float | finite fractions in [0, 1], sr10 >= sr5 >= sr3 |
 | eval_episodes | int | > 0 |
 
-Every row is validated when written (`append_result_row` raises `ValidationError`) and when read (`read_results`
+`results_frame` gives rows as a pandas DataFrame typed by `SCHEMA`, which `dhoi_bench.leaderboard` aggregates
+with groupby. Every row is validated when written (`append_result_row` raises `ValidationError`) and when read (`read_results`
 raises `FormatError` naming the line, or with `skip_bad_rows=True` skips and counts it). Appends are atomic and
 safe under concurrent writers: one `write()` of the whole line under an fcntl lock on `<file>.lock`, then fsync.
 """
@@ -29,6 +30,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
+import pandas as pd
+
 from dhoi_bench.core.errors import FormatError, ValidationError
 
 RESULT_COLUMNS: tuple[str, ...] = ("task", "source", "seed", "action_mode", "timesteps", "timesteps_run",
@@ -40,6 +43,13 @@ _INT_COLUMNS = ("seed", "timesteps", "timesteps_run", "eval_episodes")
 _FLOAT_COLUMNS = ("wall_time_s", *SR_COLUMNS)
 _STR_COLUMNS = ("task", "source", "action_mode", "commit", "config_hash")
 _HASH = re.compile(r"[0-9a-f]{12}")
+# pandas dtypes of the columns (timesteps_run is nullable: empty in legacy rows).
+SCHEMA: dict[str, str] = {"task": "string", "source": "string", "seed": "int64", "action_mode": "string",
+                          "timesteps": "int64", "timesteps_run": "Int64", "wall_time_s": "float64",
+                          "commit": "string", "config_hash": "string", "sr10": "float64", "sr5": "float64",
+                          "sr3": "float64", "eval_episodes": "int64"}
+# What identifies a run in the table: a later row with the same key replaces an earlier one.
+RUN_KEY: list[str] = ["action_mode", "timesteps", "source", "task", "seed"]
 
 
 @dataclass(frozen=True)
@@ -86,6 +96,22 @@ def validate_row(row: dict[str, Any]) -> None:
     if not row["sr10"] >= row["sr5"] >= row["sr3"]:
         raise ValidationError(f"results row: sr10 >= sr5 >= sr3 fails ({row['sr10']}, {row['sr5']}, {row['sr3']}): "
                               "a tighter threshold cannot succeed more often")
+
+
+def results_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
+    """The rows as a DataFrame typed by `SCHEMA` (the columns the rows have, in file order).
+
+    Raises:
+        ValidationError: an SR column holds a value outside [0, 1] or a non-finite one (naming the row).
+    """
+    df = pd.DataFrame.from_records(list(rows))
+    df = df.astype({c: t for c, t in SCHEMA.items() if c in df.columns})
+    for c in (c for c in SR_COLUMNS if c in df.columns):
+        bad = ~df[c].between(0.0, 1.0)  # NaN is outside too
+        if bad.any():
+            i = int(bad.to_numpy().argmax())
+            raise ValidationError(f"results row {i}: {c} = {df[c].iloc[i]}, expected a finite fraction in [0, 1]")
+    return df
 
 
 @contextmanager

@@ -82,3 +82,21 @@ def test_rendered_cells(tmp_path):
                                  f"45.0 ± {_sample_std([30.0, 60.0]):.1f}"]
     sr5 = (tmp_path / "policy_sr5.md").read_text()
     assert "| gt | 40.0 ± 5.0 |" in sr5  # SR@5 is its own column: half of SR@10 in the fixture
+
+
+@pytest.mark.parametrize("bad", [1.5, -0.1, float("nan"), float("inf")])
+def test_results_frame_rejects_out_of_range_and_non_finite(bad):
+    from dhoi_bench.core.errors import ValidationError
+    from dhoi_bench.results import results_frame
+
+    rows = _rows()
+    rows[2] = {**rows[2], "sr5": bad}
+    with pytest.raises(ValidationError, match="row 2: sr5"):
+        results_frame(rows)
+
+
+def test_results_frame_is_typed_by_the_schema():
+    from dhoi_bench.results import SCHEMA, results_frame
+
+    df = results_frame(_rows())
+    assert {c: str(df[c].dtype) for c in df.columns} == {c: SCHEMA[c] for c in df.columns}
