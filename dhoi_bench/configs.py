@@ -44,7 +44,10 @@ class HandExportConfig:
 
 @dataclass(frozen=True)
 class DataSynthConfig:
-    out: Path = _help("output dataset root (DexYCB layout)", default=Path("data/synth"))
+    """`dhoi-bench data synth`. A root records `identity()` and resumes only under the same one (workers may vary)."""
+
+    out: Path = _help("output dataset root (DexYCB layout); an existing root is resumed, and only with the "
+                      "configuration it was made with", default=Path("data/synth"))
     subjects: int = _help("number of subjects", default=10)
     sequences: int = _help("sequences per subject (>= 15 puts every object in the s0 test split)", default=15)
     seed: int = _help("random seed", default=0)
@@ -52,11 +55,17 @@ class DataSynthConfig:
     width: int = _help("image width [px] (intrinsics scaled from 640x480)", default=320)
     height: int = _help("image height [px]", default=240)
     render: bool = _help("render color/seg/depth images", default=True)
-    workers: int = _help("parallel worker processes", default=2)
+    workers: int = _help("parallel worker processes (any number can resume a dataset)", default=2)
 
     def __post_init__(self) -> None:
         for name in ("subjects", "sequences", "cameras", "width", "height", "workers"):
             _positive(name, getattr(self, name))
+
+    def identity(self) -> dict[str, int | bool]:
+        """The fields that decide the files written (all but `out` and `workers`), as ROOT/synth_config.json holds
+        them."""
+        return {name: getattr(self, name) for name in ("subjects", "sequences", "seed", "cameras", "width", "height",
+                                                        "render")}
 
 
 @dataclass(frozen=True)
@@ -134,15 +143,37 @@ class TrainConfig:
 
 @dataclass(frozen=True)
 class ReconstructConfig:
-    dataset: Dataset = _help("dataset kind", default="synth")
-    root: Path | None = _help("dataset root (built-in data if omitted)", default=None)
+    dataset: Dataset = _help("dataset kind: synth / dexycb (DexYCB layout), ho3d (HO3D-v2 root), hot3d (a "
+                             "directory of HOT3D-Clips clip-<ID>.tar)", default="synth")
+    root: Path | None = _help("dataset root (built-in data if omitted; required for ho3d and hot3d)", default=None)
+    split: str | None = _help("which clips are scored: DexYCB split s0..s3 (default s0; its test clips, val "
+                              "tunes the smoothing window); HO3D-v2 train | evaluation (default evaluation; its "
+                              "released evaluation split has no hand annotations); HOT3D: every clip under "
+                              "--root (no split)", default=None)
+    models: Path | None = _help("object meshes: HOT3D obj_<bop_id>.glb directory (default ROOT/../object_models_eval, "
+                                "then ROOT/../object_models); HO3D a root with models/<ycb_name>/textured_simple.obj "
+                                "(default: the catalog's meshes)", default=None)
     estimates: Path | None = _help("trajectory source of framewise estimates", default=None)
-    estimator_profile: str | None = _help("simulated estimator profile", default=None)
+    estimator_profile: str | None = _help("simulated estimator profile (default: hot3d for --dataset hot3d, else "
+                                          "dexycb)", default=None)
     checkpoint: Path | None = _help("model checkpoint (the shipped one if omitted)", default=None)
     features: Path | None = _help("visual feature cache (`dhoi-bench data features`), needed by a checkpoint "
                                   "trained with grounding (ROOT/features if omitted)", default=None)
     out: Path = _help("output directory", default=Path("runs/reconstruct"))
     json: Path | None = _help("also write the metrics as JSON here", default=None)
+
+    def __post_init__(self) -> None:
+        if self.split is not None:
+            allowed = {"synth": ("s0", "s1", "s2", "s3"), "dexycb": ("s0", "s1", "s2", "s3"),
+                       "ho3d": ("train", "evaluation"), "hot3d": ()}[self.dataset]
+            if self.split not in allowed:
+                raise ValidationError(f"--split {self.split!r} for --dataset {self.dataset}: expected one of "
+                                      f"{', '.join(allowed)}" if allowed else
+                                      f"--split for --dataset hot3d: HOT3D has no split here; every clip under "
+                                      f"--root is scored (point --root at the evaluation clips)")
+        if self.dataset in ("ho3d", "hot3d") and self.root is None:
+            raise ValidationError(f"--dataset {self.dataset} needs --root (the {self.dataset.upper()} data); the "
+                                  "built-in data is --dataset synth")
 
 
 @dataclass(frozen=True)
@@ -202,3 +233,53 @@ class LeaderboardConfig:
     out: Path = _help("output directory (the committed tables: leaderboards)", default=Path("runs/leaderboard"))
     skip_bad_rows: bool = _help("build the tables even when some results rows cannot be read (they are "
                                 "skipped and counted); without it such a file is an error", default=False)
+
+
+@dataclass(frozen=True)
+class VizReconConfig:
+    clip: str = _help("clip id <subject>_<sequence>_<serial> (an unknown id lists some valid ones)")
+    root: Path = _help("dataset root (DexYCB layout)", default=Path("data/synth"))
+    sources: tuple[str, ...] = _help("one panel per source, in order: gt = the dataset's ground truth, any other "
+                                     "name = the trajectory source RECON_DIR/<name> (or --source-dirs)",
+                                     default=("gt", "input", "smoothing", "dynamichoi"))
+    source_dirs: tuple[Path, ...] | None = _help("trajectory source directories, one per non-gt name of --sources "
+                                                 "in the same order (the names stay the captions)", default=None)
+    recon_dir: Path = _help("where named sources live (`dhoi-bench reconstruct --out`)",
+                            default=Path("runs/reconstruct"))
+    out: Path = _help("output: .mp4 (every frame, or --frames) or .png (one row per frame of --frames)",
+                      default=Path("runs/viz/recon.mp4"))
+    frames: tuple[int, ...] | None = _help("frame indices to draw (png default: 4 evenly spaced; mp4 default: all)",
+                                           default=None)
+    width: int = _help("panel width [px]; the image and its intrinsics are scaled, the height keeps the aspect",
+                       default=320)
+    progress: bool = _help("show a progress bar", default=True)
+
+    def __post_init__(self) -> None:
+        if not 16 <= self.width <= 4096:
+            raise ValidationError(f"--width: got {self.width}, expected 16..4096 [px]")
+
+
+@dataclass(frozen=True)
+class VizRetargetConfig:
+    task: str = _help("task name, e.g. relocate_mug", default="relocate_mug")
+    source: str = _help("gt | input | smoothing | dynamichoi | a trajectory source directory (as `rl --source`)",
+                        default="gt")
+    clip_id: str | None = _help("clip of the source (default: its first clip of the task's object, the one `rl` "
+                                "retargets)", default=None)
+    policy: Path | None = _help("an `rl` run directory: add its policy's evaluation episode (RUN_DIR/checkpoint.zip)",
+                                default=None)
+    action_mode: Literal["residual", "absolute"] = _help("action mode the policy was trained with",
+                                                         default="residual")
+    episode_seed: int = _help("reset seed of the policy's episode (1000000 = the first episode `rl` scores)",
+                              default=1_000_000)
+    out: Path = _help("output .mp4", default=Path("runs/viz/retarget.mp4"))
+    width: int = _help("panel width [px]", default=320)
+    height: int = _help("panel height [px]", default=240)
+    progress: bool = _help("show a progress bar", default=True)
+
+    def __post_init__(self) -> None:
+        for name, top in (("width", 640), ("height", 480)):
+            if not 16 <= getattr(self, name) <= top:
+                raise ValidationError(f"--{name}: got {getattr(self, name)}, expected 16..{top} [px] (MuJoCo's "
+                                      "offscreen buffer is 640 x 480)")
+        _check_tasks((self.task,), "--task")

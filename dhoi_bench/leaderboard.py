@@ -9,8 +9,17 @@ Inputs under the results directory (`--results`, default `leaderboards/results/`
   A (dataset, method) pair given twice is an error.
 
 Outputs under `--out` (default `leaderboards/`):
-- `reconstruction_<dataset>.{md,csv,tex}`: one row per method (input, smoothing, DynamicHOI first, then others by
-  name), the metric columns of `dhoi-bench reconstruct` (then any other metric, by name).
+- `reconstruction_<dataset>.{md,csv,tex}`: one table per dataset present in the results, in that dataset's
+  blocks (`dhoi_bench.core.eval.evaluate.DATASET_TABLES`): the paper's columns for it (DexYCB, and the built-in
+  data in its layout: MPJPE, PA-MPJPE, AUC of the PA errors, ACCEL; HO3D-v2: PA, AUC, PA-V, AUC-V, F@5, F@15,
+  ACCEL; HOT3D: W-MPJPE, WA-MPJPE [cm], PA, ACCEL, RTE, then the object block ADD@0.1/0.3, ADD-S@0.1/0.3, 0.1d,
+  ACCEL, 5deg5cm), then the suite's blocks when some row has their keys (objects where the paper has none; extras:
+  H-O offset, the root-relative AUC, frames and any other metric, by name). One row per method (input,
+  smoothing, DynamicHOI first, then others by name); a metric a results file lacks is "-". Tables of the real
+  datasets (dexycb, ho3d, hot3d) add the paper's published rows (`dhoi_bench.core.eval.reported`), labelled
+  "[reported in DynamicHOI Table 1x]"; the built-in data's never do. Markdown: one section per block; CSV: one
+  line per row, a `source` column (measured / reported: table) and every shown metric key; LaTeX: one table per
+  block.
 - `policy_sr10.{md,csv,tex}` (and `_sr5`, `_sr3`): one table per (action mode, budget); one row per trajectory
   source (gt, input, smoothing, dynamichoi, then others by name), one column per task present plus the mean;
   cells are success [%] as mean +- sample std over seeds (only the mean with one seed). A (task, source, seed,
@@ -56,23 +65,26 @@ def method_source(method: str) -> str | None:
 
 
 def load_reconstruction(results: Path) -> dict[str, dict[str, dict[str, float]]]:
-    """{dataset: {method: {metric: value}}} from `results/reconstruction/*.json`."""
+    """{dataset: {method: {metric: value}}} from `results/reconstruction/*.json`; a null value (a metric with no
+    frame to average) is left out, so its cell shows "-"."""
     out: dict[str, dict[str, dict[str, float]]] = {}
     for path in sorted((Path(results) / "reconstruction").glob("*.json")):
         try:
             data = json.loads(path.read_text())
             rows = data["rows"]
-            if not isinstance(rows, dict):
-                raise TypeError("'rows' is not an object")
-        except (json.JSONDecodeError, KeyError, TypeError) as exc:
+            if not isinstance(rows, dict) or not all(isinstance(m, dict) for m in rows.values()):
+                raise TypeError("'rows' is not an object of objects")
+            parsed = {method: {str(k): float(v) for k, v in metrics.items() if v is not None}
+                      for method, metrics in rows.items()}
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
             raise FormatError(f"{path}: not a reconstruction metrics file ({exc!r}); expected "
-                              '{"rows": {method: {metric: value}}, "dataset": ...}') from exc
+                              '{"rows": {method: {metric: number}}, "dataset": ...}') from exc
         dataset = str(data.get("dataset", path.stem))
         table = out.setdefault(dataset, {})
-        for method, metrics in rows.items():
+        for method, metrics in parsed.items():
             if method in table:
                 raise FormatError(f"{path}: method {method!r} of dataset {dataset!r} already given by another file")
-            table[method] = {str(k): float(v) for k, v in metrics.items()}
+            table[method] = metrics
     return out
 
 
@@ -140,25 +152,17 @@ def _write(path: Path, text: str) -> Path:
 
 
 # ---------------------------------------------------------------------------------------- reconstruction
-def _metric_columns(methods: dict[str, dict[str, float]]) -> list[tuple[str, str]]:
-    from dhoi_bench.reconstruct import TABLE_COLUMNS
+def _metric_columns(dataset: str, methods: dict[str, dict[str, float]]):
+    """The blocks (`evaluate.TableBlock`) of `dataset`'s table for the metric keys its rows have."""
+    from dhoi_bench.core.eval.evaluate import table_blocks
 
-    present = {k for m in methods.values() for k in m}
-    cols = [(k, label) for k, label in TABLE_COLUMNS if k in present]
-    known = {k for k, _ in TABLE_COLUMNS}
-    return cols + [(k, EXTRA_LABELS.get(k, k)) for k in sorted(present - known)]
-
-
-# Labels of metric keys that `evaluate` returns beyond the `reconstruct` table's columns.
-EXTRA_LABELS = {"adds_auc30": "ADD-S@0.3 [%]", "add_auc30": "ADD@0.3 [%]", "frames": "frames"}
+    return table_blocks(dataset, {k for m in methods.values() for k in m})
 
 
 def _fmt_metric(key: str, value: float | None) -> str:
-    if value is None:
-        return "-"
-    if key == "frames":
-        return f"{value:.0f}"
-    return f"{value:.3f}" if key in ("auc", "f5", "f15") else f"{value:.2f}"
+    from dhoi_bench.core.eval.evaluate import format_metric
+
+    return format_metric(key, value)
 
 
 def _method_key(method: str) -> tuple[int, str]:
@@ -167,19 +171,42 @@ def _method_key(method: str) -> tuple[int, str]:
 
 
 def reconstruction_tables(recon: dict[str, dict[str, dict[str, float]]], out: Path) -> list[Path]:
+    """Write `reconstruction_<dataset>.{md,csv,tex}` for every dataset (module docstring); returns the paths."""
+    from dhoi_bench.core.eval.reported import REPORTED_NOTE, reported_rows
+
     written = []
     for dataset in sorted(recon):
         methods = recon[dataset]
-        cols = _metric_columns(methods)
+        blocks = _metric_columns(dataset, methods)
         order = sorted(methods, key=_method_key)
-        cells = [[m] + [_fmt_metric(k, methods[m].get(k)) for k, _ in cols] for m in order]
-        header = ["method"] + [label for _, label in cols]
+        reported = reported_rows(dataset)
         title = f"Reconstruction on {dataset}"
+        md = [f"# {title} ({HEADER_NOTE})\n"]
+        tex = []
+        for b in blocks:
+            keys = [k for k, _ in b.columns]
+            rows = [(m, methods[m]) for m in order]
+            if b.paper:  # published rows only beside the paper's own columns, and only where they have a value
+                rows += [(r.label, dict(r.values)) for r in reported if any(k in r.values for k in keys)]
+            header = ["method"] + [label for _, label in b.columns]
+            cells = [[name] + [_fmt_metric(k, vals.get(k)) for k in keys] for name, vals in rows]
+            md.append(f"\n## {b.title}\n\n" + _markdown(header, cells))
+            tex.append(_latex(header, cells, f"{title}: {b.title}"))
+        notes = ["AUC: area under the PCK curve (0-50 mm) of the Procrustes-aligned joint errors; RR-AUC: the same "
+                 "of the root-relative errors; ACCEL in mm/frame^2; \"-\": not in the results file."]
+        if reported:
+            notes.append(REPORTED_NOTE)
+        md.append("\n" + "\n".join(notes) + "\n")
+        keys = [k for b in blocks for k, _ in b.columns]
+        raw = [[m, "measured"] + ["" if methods[m].get(k) is None else f"{methods[m][k]:.6g}" for k in keys]
+               for m in order]
+        raw += [[r.method, f"reported: DynamicHOI {r.table}"] + ["" if r.values.get(k) is None else
+                                                                  f"{r.values[k]:.6g}" for k in keys]
+                for r in reported]
         stem = out / f"reconstruction_{dataset}"
-        written.append(_write(stem.with_suffix(".md"), f"# {title} ({HEADER_NOTE})\n\n" + _markdown(header, cells)))
-        raw = [[m] + ["" if methods[m].get(k) is None else f"{methods[m][k]:.6g}" for k, _ in cols] for m in order]
-        written.append(_write(stem.with_suffix(".csv"), _csv(["method"] + [k for k, _ in cols], raw)))
-        written.append(_write(stem.with_suffix(".tex"), _latex(header, cells, title)))
+        written.append(_write(stem.with_suffix(".md"), "".join(md)))
+        written.append(_write(stem.with_suffix(".csv"), _csv(["method", "source"] + keys, raw)))
+        written.append(_write(stem.with_suffix(".tex"), "\n".join(tex)))
     return written
 
 

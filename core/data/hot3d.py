@@ -31,6 +31,13 @@ Grasped object (our rule, `HOT3DConfig`): an object moves when its translation r
 distance to the object origin, provided that median is <= `max_hand_object_dist_m`. Each (hand, object) pair is
 one clip; `valid` = both annotated in the frame (invalid frames filled with the nearest valid one).
 
+Object models (what `dhoi-bench reconstruct` scores objects with): HOT3D-Clips ships them as
+`object_models_eval/obj_<BOP-ID:06d>.glb` (simplified, the BOP evaluation models) and `object_models/` beside the
+clip folders, in metres in the object frame of `T_world_from_object` (hot3d `clips/vis_clips.py` and
+`clip_util.load_mesh`). `load_object_model` reads one (geometry only, the glTF scene concatenated);
+`model_symmetric` reads BOP's `models_info.json` in the same folder when present (`symmetries_discrete` /
+`symmetries_continuous` non-empty = symmetric) and is False otherwise, so 0.1d then uses ADD.
+
 Aria video split: `clip_sequences` reads `clip_definitions.json` ({clip_id: {"sequence_id"|"sequence_name"|
 "sequence": ...}}, the first key present is used) and `aria_video_split` holds a clip out when its source
 sequence is in the given list (the paper uses HaWoR's 27 Aria evaluation sequences).
@@ -56,7 +63,8 @@ from dhoi_bench.core.rotations import axis_angle_to_matrix, quat_to_matrix
 from dhoi_bench.core.trajectory import HOITrajectory
 
 __all__ = ["HOT3D", "HOT3DClip", "HOT3DConfig", "Fisheye624", "fisheye624_project", "pose_from_json",
-           "clip_sequences", "aria_video_split", "clip_key", "HOT3D_FPS", "RGB_STREAM"]
+           "clip_sequences", "aria_video_split", "clip_key", "HOT3D_FPS", "RGB_STREAM", "MODELS_DIRS",
+           "default_models_dir", "object_model_path", "load_object_model", "model_symmetric"]
 
 HOT3D_FPS = 30.0
 RGB_STREAM = "214-1"
@@ -73,6 +81,7 @@ HAND_SHAPES_MEMBER = "__hand_shapes.json__"
 SIDES = ("left", "right")
 FISHEYE624_TYPES = ("CameraModelType.FISHEYE624", "FISHEYE624", "Fisheye624")
 _CLIP_RE = re.compile(r"^clip-(.+)\.tar$")
+MODELS_DIRS = ("object_models_eval", "object_models")  # beside the clip folders, in this order of preference
 
 
 # ----------------------------------------------------------------------------------------------- camera
@@ -289,6 +298,7 @@ class HOT3DClip:
     joints_3d: np.ndarray
     visibility: np.ndarray
     stream: str = RGB_STREAM
+    object_bop_id: int | None = None
 
     @property
     def clip_id(self) -> str:
@@ -376,7 +386,7 @@ class HOT3D:
         hand_data = {s: self._hand_world(path, keys, hands, s, betas) for s in SIDES}
         obj_data = self._objects_world(path, keys, objects)
         out = []
-        for uid, (T_wo, ok_o, name, vis) in obj_data.items():
+        for uid, (T_wo, ok_o, name, vis, bop) in obj_data.items():
             motion = np.ptp(T_wo[ok_o, :3, 3], axis=0).max() if ok_o.any() else 0.0
             if motion < self.config.min_motion_m:
                 continue
@@ -391,7 +401,7 @@ class HOT3D:
             if best is None or best_d > self.config.max_hand_object_dist_m:
                 continue
             out.append(self._clip(path, keys, best, uid, name, vis, camera, T_wc, hand_data[best], T_wo, ok_o,
-                                  betas, n))
+                                  betas, n, bop))
         return out
 
     def _camera(self, tar: _Tar, key: str) -> tuple[Fisheye624, np.ndarray]:
@@ -441,7 +451,7 @@ class HOT3D:
         return R.numpy(), xform[:, 3:].copy(), joints.double().numpy(), ok
 
     def _objects_world(self, path: Path, keys: list[str], objects: list[Any]):
-        """{uid: (T_world_obj (F, 4, 4), ok (F,), name, visibility (F,))}."""
+        """{uid: (T_world_obj (F, 4, 4), ok (F,), name, visibility (F,), BOP id or None)}."""
         n = len(keys)
         out: dict[str, Any] = {}
         for f, (k, objs) in enumerate(zip(keys, objects)):
@@ -454,15 +464,16 @@ class HOT3D:
                 if uid not in out:
                     bop = inst.get(F_BOP_ID, uid)
                     name = inst.get(F_OBJECT_NAME) or (f"hot3d_{int(bop):06d}" if str(bop).isdigit() else str(bop))
-                    out[uid] = (np.tile(np.eye(4), (n, 1, 1)), np.zeros(n, bool), str(name), np.full(n, np.nan))
-                T, ok, _, vis = out[uid]
+                    out[uid] = (np.tile(np.eye(4), (n, 1, 1)), np.zeros(n, bool), str(name), np.full(n, np.nan),
+                                int(bop) if str(bop).isdigit() else None)
+                T, ok, _, vis, _ = out[uid]
                 T[f] = pose_from_json(inst[F_T_WORLD_OBJECT], f"{path}:{k}.objects.json {uid}")
                 ok[f] = True
                 v = (inst.get(F_VISIBILITY) or {}).get(self.config.stream)
                 vis[f] = np.nan if v is None else float(v)
         return out
 
-    def _clip(self, path, keys, side, uid, name, vis, camera, T_wc, hand, T_wo, ok_o, betas, n) -> HOT3DClip:
+    def _clip(self, path, keys, side, uid, name, vis, camera, T_wc, hand, T_wo, ok_o, betas, n, bop) -> HOT3DClip:
         R_w, trans_w, joints_w, ok_h = hand
         T_cw = np.linalg.inv(T_wc)  # (F, 4, 4)
         layer = self.layer(side)
@@ -486,4 +497,48 @@ class HOT3D:
         return HOT3DClip(trajectory=traj, tar_path=path, clip=cid, side=side, object_uid=str(uid), object_name=name,
                          frame_keys=tuple(keys), num_frames=n, width=camera.width, height=camera.height,
                          camera=camera, T_world_cam=T_wc, joints_3d=np.where(ok_h[:, None, None], joints_c, np.nan),
-                         visibility=vis, stream=self.config.stream)
+                         visibility=vis, stream=self.config.stream, object_bop_id=bop)
+
+
+# ----------------------------------------------------------------------------------------------- object models
+def default_models_dir(root: str | os.PathLike) -> Path | None:
+    """The first of ROOT/../object_models_eval, ROOT/../object_models (ROOT = a clip folder such as train_aria)
+    that exists, else None."""
+    parent = Path(root).resolve().parent
+    return next((parent / d for d in MODELS_DIRS if (parent / d).is_dir()), None)
+
+
+def object_model_path(models_dir: str | os.PathLike, bop_id: int) -> Path:
+    """`models_dir/obj_<bop_id:06d>.glb` (HOT3D-Clips model file name)."""
+    return Path(models_dir) / f"obj_{int(bop_id):06d}.glb"
+
+
+def load_object_model(models_dir: str | os.PathLike, bop_id: int):
+    """The trimesh [m] of object `bop_id` from `object_model_path` (geometry only: the glTF scene's meshes
+    concatenated, vertices merged). `MissingFileError` / `FormatError` naming the file."""
+    import trimesh
+
+    path = object_model_path(models_dir, bop_id)
+    if not path.is_file():
+        raise MissingFileError(f"HOT3D object model not found: {path} (HOT3D-Clips object_models_eval/ or "
+                               "object_models/; pass its folder with --models)")
+    try:
+        mesh = trimesh.load(path, force="mesh", skip_materials=True)
+    except Exception as exc:  # trimesh raises many types on a broken file
+        raise FormatError(f"{path}: cannot be read as a mesh ({exc})") from exc
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise FormatError(f"{path}: holds no triangles")
+    return trimesh.Trimesh(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces), process=True)
+
+
+def model_symmetric(models_dir: str | os.PathLike, bop_id: int) -> bool:
+    """Whether BOP's `models_dir/models_info.json` lists a symmetry of object `bop_id`; False without the file."""
+    path = Path(models_dir) / "models_info.json"
+    if not path.is_file():
+        return False
+    try:
+        info = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise FormatError(f"{path}: not valid json ({exc})") from exc
+    entry = info.get(str(int(bop_id)), {}) if isinstance(info, dict) else {}
+    return bool(entry.get("symmetries_discrete") or entry.get("symmetries_continuous"))

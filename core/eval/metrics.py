@@ -26,6 +26,25 @@ How to aggregate over a dataset (so that every frame weighs the same, whatever t
     * RTE is one number per sequence (`rte_per_sequence`); average over sequences.
 Curves (PCK, ADD AUC) count an error as correct when `error <= threshold`, so a perfect prediction scores
 exactly 1; fixed-threshold rates (0.1d, 5deg5cm, SR) use strict `<` as the definitions say "below".
+
+Which public implementation each metric matches (read from their code; the function docstrings say more):
+    MPJPE (root-relative), PA-MPJPE, AUC   dex-ycb-toolkit `hpe_eval.py` (FreiHAND's `EvalUtil` and
+        `align_w_scale`; 0-50 mm, 100 thresholds). It reports absolute, root-relative and Procrustes rows, each
+        with its AUC; the paper's DexYCB AUC is the Procrustes one (1 - PA / 50 mm reproduces its values, e.g.
+        1 - 5.33 / 50 = 0.893), so the tables' AUC is `pck_auc(pa_point_errors(...))`.
+    PA, AUC, PA-V, AUC-V, F@5, F@15 (HO3D)   FreiHAND / HO3D `eval.py`: per-frame `align_w_scale` of joints and of
+        vertices, `EvalUtil.get_measures(0, 0.05, 100)` on the aligned errors (AUC-V: 778 "keypoints"),
+        `calculate_fscore` on the aligned vertices (distance < threshold).
+    ACCEL   VIBE `compute_error_accel` (second differences of pred minus GT, frames next to an invisible one
+        dropped); this project reports mm/frame^2 where HaWoR's script multiplies by 30^2.
+    W-MPJPE, WA-MPJPE, RTE (HOT3D)   HaWoR `scripts/scripts_eval/eval_hawor_hot3d.py` with `eval_utils.py`
+        (`first_align_joints`, `global_align_joints`, `compute_rte`, SLAHMR's `align_pcl`): chunks of 100 frames,
+        similarity from the first two frames / all frames, RTE = rigid-aligned root error / GT path length x 100.
+    ADD, ADD-S, rotation error   bop_toolkit `pose_error.py` (`add`, `adi`, `re`).
+    ADD(-S) AUC @0.1 / @0.3   PoseCNN YCB-Video toolbox `VOCap` (area under accuracy-vs-threshold, normalised by
+        the maximum threshold); here a trapezoid on 1 mm steps, within one percentage point of VOCap's exact area.
+    0.1d   the ADD(-S) < 0.1 x diameter recall of the LINEMOD / BOP protocol (bop_toolkit `pose_error` distances).
+    5deg5cm   rotation error (bop_toolkit `re`) < 5 deg and translation error (`te`) < 5 cm.
 """
 from __future__ import annotations
 
@@ -197,6 +216,9 @@ def pck_auc(errors: Any, thresholds: Any | None = None) -> float:
 
     errors: (..., N) [m] per-point errors of all frames to pool (e.g. `pa_point_errors` of a whole split).
     None = `DEXYCB_AUC_THRESHOLDS_M`; pass `HO3D_AUC_THRESHOLDS_M` for HO3D.
+    Matches FreiHAND's `EvalUtil.get_measures` (per-keypoint PCK with `<=`, `np.trapz` / range, mean over
+    keypoints) as dex-ycb-toolkit `hpe_eval.py` and HO3D `eval.py` call it. The paper's AUC column (DexYCB, HO3D)
+    is this function on `pa_point_errors`; AUC-V is it on the PA vertex errors.
     """
     th = _f64(DEXYCB_AUC_THRESHOLDS_M if thresholds is None else thresholds, "thresholds")
     curve = pck_curve(errors, th)
@@ -212,7 +234,8 @@ def f_score_per_frame(
     Precision = fraction of predicted vertices within the threshold of their nearest GT vertex, recall the
     reverse, F = 2PR / (P + R) (0 when P + R = 0); "within" is strict (d < threshold). `align` first
     similarity-aligns pred onto gt (the benchmark convention). Nearest neighbours are exact (one cKDTree over all
-    frames, kept apart by a spatial offset).
+    frames, kept apart by a spatial offset). Matches FreiHAND / HO3D `eval.py` `calculate_fscore` (Open3D
+    point-cloud distances, `d < th`) on the `align_w_scale`-aligned vertices.
     Aggregate: mean over pooled frames.
     """
     p, g = _pair(pred_verts, gt_verts, "verts", (None, 3))
@@ -243,7 +266,9 @@ def accel_error_per_frame(pred: Any, gt: Any) -> np.ndarray:
     """Acceleration error (..., T-2) [input unit / frame^2] of point trajectories (..., T, N, 3).
 
     Per interior frame t: mean over points of ||(x[t-1] - 2x[t] + x[t+1])_pred - (...)_gt||. Computed on the
-    points as given (not root-relative). Multiply by fps^2 for [unit / s^2].
+    points as given (not root-relative). Multiply by fps^2 for [unit / s^2]. Matches VIBE's
+    `compute_error_accel` (also HaWoR's copy of it) without a visibility mask: score runs of visible frames
+    separately to drop the frames VIBE's mask drops (`evaluate` does).
     """
     p, g = _pair(pred, gt, "points", (None, None, 3))
     if p.shape[-3] < 3:
@@ -276,12 +301,15 @@ def w_mpjpe_per_frame(pred_joints: Any, gt_joints: Any, window: int = WINDOW_FRA
     window's first two frames (all joints pooled) is applied to the whole window, then per-frame MPJPE.
 
     pred_joints, gt_joints: (..., T, J, 3) [m] absolute joints. Aggregate: mean over pooled frames.
+    Matches HaWoR's HOT3D script (`first_align_joints` on chunks of 100 frames, Umeyama `align_pcl` on the pooled
+    joints of frames 0-1 of the chunk); the paper reports it in cm.
     """
     return _windowed_mpjpe(pred_joints, gt_joints, window, 2)
 
 
 def wa_mpjpe_per_frame(pred_joints: Any, gt_joints: Any, window: int = WINDOW_FRAMES) -> np.ndarray:
-    """WA-MPJPE (..., T) [m]: as `w_mpjpe_per_frame` with the similarity fitted on all frames of each window."""
+    """WA-MPJPE (..., T) [m]: as `w_mpjpe_per_frame` with the similarity fitted on all frames of each window
+    (HaWoR's `global_align_joints` per chunk of 100 frames)."""
     return _windowed_mpjpe(pred_joints, gt_joints, window, None)
 
 
@@ -290,6 +318,9 @@ def rte_per_sequence(pred_root: Any, gt_root: Any) -> np.ndarray:
 
     Rigid alignment (rotation + translation, no scale) of pred onto gt over the sequence, mean per-frame error
     divided by the GT path length sum_t ||gt[t+1] - gt[t]||, x100. NaN for a sequence whose GT never moves.
+    Matches HaWoR's `compute_rte` (rigid `align_pcl(fixed_scale=True)`, error / total displacement) x 100, which
+    HaWoR applies to the MANO translation: the wrist differs from it by a per-sequence constant (J0(betas)),
+    which the alignment's translation absorbs, so the value is the same.
     """
     p, g = _pair(pred_root, gt_root, "root", (None, 3))
     err = np.linalg.norm(procrustes_align(p, g, with_scale=False) - g, axis=-1).mean(-1)
@@ -323,7 +354,8 @@ def pose_points(R: Any, t: Any, model_points: Any) -> np.ndarray:
 
 
 def add_per_frame(pred_R: Any, pred_t: Any, gt_R: Any, gt_t: Any, model_points: Any) -> np.ndarray:
-    """ADD (...,) [m]: mean distance between corresponding model points (P, 3) under GT and predicted poses."""
+    """ADD (...,) [m]: mean distance between corresponding model points (P, 3) under GT and predicted poses
+    (bop_toolkit `pose_error.add`)."""
     Rp, tp, Rg, tg = _poses(pred_R, pred_t, gt_R, gt_t)
     m = _model(model_points)
     diff = m @ np.swapaxes(Rg - Rp, -1, -2) + (tg - tp)[..., None, :]  # (..., P, 3)
@@ -335,7 +367,8 @@ def adds_per_frame(pred_R: Any, pred_t: Any, gt_R: Any, gt_t: Any, model_points:
 
     Distances are invariant under a rigid motion, so each GT-posed point is mapped into the predicted object
     frame, R_pred^T (R_gt p + t_gt - t_pred), and queried against one cKDTree of the model points (P, 3):
-    one tree per object, all frames in one query.
+    one tree per object, all frames in one query. Matches bop_toolkit `pose_error.adi` (nearest neighbour of
+    each GT-posed point among the predicted-posed points).
     """
     Rp, tp, Rg, tg = _poses(pred_R, pred_t, gt_R, gt_t)
     m = _model(model_points)
@@ -360,6 +393,9 @@ def accuracy_auc(distances: Any, max_threshold: float = 0.1, step: float = 0.001
 
     Thresholds 0, step, ..., max_threshold [m] (1 mm steps by default); accuracy = fraction with distance <=
     threshold; trapezoid area normalised by max_threshold. Multiply by 100 for the table's %.
+    PoseCNN's `VOCap` integrates the same accuracy curve exactly (a step function of the sorted distances); the
+    trapezoid on a grid of `step` differs from it by less than step / max_threshold (1 percentage point at 1 mm
+    and 0.1 m).
     """
     d = _f64(distances, "distances").reshape(-1)
     if d.size == 0 or max_threshold <= 0 or step <= 0:
@@ -377,7 +413,8 @@ def below_diameter_fraction_per_frame(distances: Any, diameter: float, fraction:
 
 
 def rotation_error_rad(pred_R: Any, gt_R: Any) -> np.ndarray:
-    """Geodesic rotation error (...,) [rad] = arccos((trace(R_pred^T R_gt) - 1) / 2), clipped to [-1, 1]."""
+    """Geodesic rotation error (...,) [rad] = arccos((trace(R_pred^T R_gt) - 1) / 2), clipped to [-1, 1]
+    (bop_toolkit `pose_error.re`, in radians)."""
     Rp, Rg = _pair(pred_R, gt_R, "R", (3, 3))
     tr = np.einsum("...ij,...ij->...", Rp, Rg)  # trace(R_pred^T R_gt)
     return np.arccos(np.clip((tr - 1.0) * 0.5, -1.0, 1.0))

@@ -13,5 +13,5 @@ def run(cfg: ReconstructConfig) -> int:
     result = reconstruct(cfg)
     print(f"\n{result['clips']} test clips, {result['frames']} frames; DynamicHOI inference "
           f"{result['inference_fps']:.0f} frames/s (features excluded)\n")
-    print(format_table(result["rows"]))
+    print(format_table(result["rows"], result["dataset"]))
     return 0
