@@ -33,7 +33,8 @@ Conventions and choices:
 - Changing frame for MANO parameters: the root rotates about J0(beta), so with x_c = R_cw x_w + t_cw,
   global_c = R_cw global_w and trans_c = R_cw (J0 + trans_w) + t_cw - J0.
 - Every file is written atomically (temporary file + rename); .npz files are built with a fixed zip timestamp,
-  so the same input gives byte-identical files.
+  so the same input gives byte-identical files. The object is rendered from its catalog mesh (the one the
+  generator posed), not from ROOT/models, so a sequence's files do not depend on what ROOT already holds.
 """
 from __future__ import annotations
 
@@ -52,6 +53,7 @@ import numpy as np
 import torch
 import yaml
 
+from dhoi_bench.core.files import current_umask
 from dhoi_bench.core.errors import ShapeError, ValidationError
 from dhoi_bench.core.rotations import axis_angle_to_matrix, matrix_to_axis_angle, matrix_to_quat
 from dhoi_bench.core.trajectory import atomic_write_bytes
@@ -109,6 +111,7 @@ def _write_via_tmp(path: Path, writer) -> None:
     os.close(fd)
     try:
         writer(Path(tmp))
+        os.chmod(tmp, 0o666 & ~current_umask())  # mkstemp's 0600 otherwise
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -248,9 +251,12 @@ def write_sequence(root: str | os.PathLike, seq, hand_model, render: bool = True
         R_glob_w = axis_angle_to_matrix(torch.as_tensor(pose[:, :3])).numpy()    # (F, 3, 3)
     faces = _faces(hand_model)
 
-    # ---- object
+    # ---- object: the catalog mesh the generator posed (`make_sequence` loads it without a root), never a mesh
+    # re-read from ROOT/models: that file is a rounded copy (8 decimals) written by the first sequence of the
+    # object, so reading it back would make a sequence's images depend on which sequences were written before it
+    # (a resumed or parallel run would differ from an uninterrupted one).
     from dhoi_bench.core.world.objects import load_object, object_mesh_path, write_obj
-    mesh = load_object(seq.object_name, root)
+    mesh = load_object(seq.object_name)
     T_wo = np.asarray(seq.object_pose, dtype=np.float64)           # (F, 4, 4)
     obj_v = np.asarray(mesh.vertices, dtype=np.float64)
     obj_f = np.asarray(mesh.faces, dtype=np.int64)

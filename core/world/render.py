@@ -33,6 +33,10 @@ hand 778 v / 1552 f + procedural mug 1192 v / 2384 f at ~0.45 m; rgb + seg + dep
     | MuJoCo offscreen, OSMesa         |  fails: libOSMesa missing |
 
 (Unloaded, single runs: numpy ~25-36 fps at 640x480, ~100 fps at 320x240; MuJoCo EGL ~72 / ~217 fps.)
+Since then the z-buffer resolve (scatter-min instead of a sort), the inside test (signs of the edge functions,
+dividing only the pixels inside) and the shading (bincount instead of np.add.at) were made faster with the same
+output bit for bit: 6.3 -> 9.6 fps at 640x480 and 39.4 -> 65.1 fps at 320x240 on the scene above, old and new
+interleaved in one run on a loaded 2-core machine.
 The numpy path is the renderer although MuJoCo/EGL is about 2x faster here: MuJoCo needs system GL libraries
 (libEGL + Mesa, or libOSMesa, not pip-installable; OSMesa already fails on this machine), it has no per-vertex
 colours (only textures), its intrinsics are limited to fx, fy, principal point (no skew), its depth is a
@@ -41,6 +45,7 @@ versions; ~10-30 fps is ample for writing synthetic DexYCB sequences offline.
 """
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -136,13 +141,23 @@ class RenderOptions:
 
 def vertex_normals(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unit face normals (F, 3) and area-weighted unit vertex normals (V, 3) (zero where undefined)."""
-    tri = verts[faces]  # (F, 3, 3)
-    face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # (F, 3), length = 2 * area
-    vert_n = np.zeros_like(verts)
-    for k in range(3):  # np.add.at is deterministic (sequential), unlike a threaded scatter
-        np.add.at(vert_n, faces[:, k], face_n)
-    face_n = _normalize(face_n)
-    return face_n, _normalize(vert_n)
+    face_n, vert_n = _normal_sums(verts, faces)
+    return _normalize(face_n), _normalize(vert_n)
+
+
+def _normal_sums(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Face normals of length 2 x area (F, 3), and their sum at each vertex (V, 3)."""
+    p0, p1, p2 = (verts[faces[:, k]] for k in range(3))  # (F, 3) each
+    a, b = p1 - p0, p2 - p0
+    # a x b, the same products and differences as np.cross
+    face_n = np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                       a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
+    # Accumulated sequentially in the order (corner 0 of every face, then corner 1, then corner 2) from 0.0:
+    # bincount adds its weights in input order, so this is the same sum, bit for bit, as np.add.at over the three
+    # corners in turn, and deterministic (no threaded scatter).
+    idx = faces.T.reshape(-1)  # (3F,) corner-major
+    vert_n = np.stack([np.bincount(idx, np.tile(face_n[:, c], 3), minlength=len(verts)) for c in range(3)], axis=1)
+    return face_n, vert_n
 
 
 def _normalize(x: np.ndarray) -> np.ndarray:
@@ -180,6 +195,8 @@ def _clip_near(cam: np.ndarray, col: np.ndarray, near: float) -> tuple[np.ndarra
         in input order (kept triangles and the pieces of clipped ones keep their triangle's rank).
     """
     inside = cam[..., 2] > near  # (T, 3)
+    if inside.all():  # nothing to clip (the usual case): the input, unchanged
+        return cam, col, np.arange(len(cam))
     n_in = inside.sum(axis=1)
     full = np.flatnonzero(n_in == 3)
     one = np.flatnonzero(n_in == 1)
@@ -218,12 +235,13 @@ def _clip_near(cam: np.ndarray, col: np.ndarray, near: float) -> tuple[np.ndarra
 
 def _shade(mesh: RenderMesh, light_to: np.ndarray, opts: RenderOptions) -> np.ndarray:
     """Lit corner colours (F, 3, 3) in [0, 1] for one mesh; light_to (3,) unit vector towards the light."""
-    face_n, vert_n = vertex_normals(mesh.verts, mesh.faces)
-    albedo = np.broadcast_to(mesh.color, mesh.verts.shape)[mesh.faces]  # (F, 3, 3)
+    face_n, vert_n = _normal_sums(mesh.verts, mesh.faces)
+    # one colour: broadcast, the same products as gathering it per corner
+    albedo = mesh.color if mesh.color.ndim == 1 else mesh.color[mesh.faces]  # (3,) or (F, 3, 3)
     if opts.smooth:
-        lambert = np.abs(vert_n @ light_to)[mesh.faces]  # (F, 3)
+        lambert = np.abs(_normalize(vert_n) @ light_to)[mesh.faces]  # (F, 3)
     else:
-        lambert = np.repeat(np.abs(face_n @ light_to)[:, None], 3, axis=1)
+        lambert = np.repeat(np.abs(_normalize(face_n) @ light_to)[:, None], 3, axis=1)
     return np.clip(albedo * (opts.ambient + opts.diffuse * lambert)[..., None], 0.0, 1.0)
 
 
@@ -265,9 +283,7 @@ def render_frame(
         light_to = -light / np.linalg.norm(light)
 
     H, W = int(height), int(width)
-    rows = np.linspace(0.0, 1.0, H)[:, None]
-    bg = (1.0 - rows) * np.asarray(opts.background_top) + rows * np.asarray(opts.background_bottom)  # (H, 3)
-    rgb = np.broadcast_to(np.round(bg * 255.0).astype(np.uint8)[:, None, :], (H, W, 3)).copy()
+    rgb = _background(H, W, tuple(opts.background_top), tuple(opts.background_bottom)).copy()
     seg = np.zeros((H, W), dtype=np.uint8)
     depth = np.zeros((H, W), dtype=np.float32)
 
@@ -306,8 +322,11 @@ def render_frame(
     tri_ids = np.flatnonzero(keep)
     counts = (bw * bh)[tri_ids]
 
+    u_cols = [np.ascontiguousarray(u[:, k]) for k in range(3)]
+    v_cols = [np.ascontiguousarray(v[:, k]) for k in range(3)]
     zbuf = np.full(H * W, np.inf)
     winner = np.full(H * W, -1, dtype=np.int64)
+    w_win = np.zeros((H * W, 3))  # the winner's screen-space barycentrics
     # --- chunks of triangles with at most max_pairs candidates (a single huge triangle forms its own chunk)
     starts = [0]
     csum = np.cumsum(counts)
@@ -318,33 +337,39 @@ def render_frame(
     for s0, s1 in zip(starts[:-1], starts[1:]):
         ids = tri_ids[s0:s1]
         cnt = counts[s0:s1]
-        t = np.repeat(ids, cnt)  # (P,)
+        t = np.repeat(ids, cnt)  # (P,) non-decreasing
         local = np.arange(t.size) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        col = c0[t] + local % bw[t]
-        row = r0[t] + local // bw[t]
-        w = _barycentric(u[t], v[t], area[t], col.astype(np.float64), row.astype(np.float64))  # (P, 3)
-        inside = (w >= 0.0).all(axis=1)
-        t, col, row, w = t[inside], col[inside], row[inside], w[inside]
+        dr, dc = np.divmod(local, bw[t])
+        col, row = c0[t] + dc, r0[t] + dr
+        # Screen-space barycentrics w_k = e_k / area. The inside test (all w_k >= 0) is done on the edge functions:
+        # w_k >= 0 exactly when e_k and area do not have opposite signs (no underflow at these magnitudes), so
+        # only the pixels inside are divided.
+        e = _edge_functions(u_cols, v_cols, t, col.astype(np.float64), row.astype(np.float64))  # 3 x (P,)
+        flip = area[t] < 0
+        inside = np.where(flip, (e[0] <= 0) & (e[1] <= 0) & (e[2] <= 0), (e[0] >= 0) & (e[1] >= 0) & (e[2] >= 0))
+        t, col, row = t[inside], col[inside], row[inside]
+        w = np.stack([x[inside] for x in e], axis=1) / area[t][:, None]  # (P', 3)
         z = 1.0 / np.einsum("pk,pk->p", w, inv_z[t])  # 1/z is affine in screen space
         pix = row * W + col
-        # nearest per pixel in this chunk, ties -> lowest triangle index: sort by (pix, z, t), keep the first
-        order = np.lexsort((t, z, pix))
-        pix_s = pix[order]
-        first = np.ones(pix_s.size, dtype=bool)
-        first[1:] = pix_s[1:] != pix_s[:-1]
-        best = order[first]
+        # nearest per pixel in this chunk, ties -> lowest triangle index (scatter-min of z, then of t among the
+        # candidates at that z: exactly one candidate per pixel is left)
+        z_min = np.full(H * W, np.inf)
+        np.minimum.at(z_min, pix, z)
+        at_min = np.flatnonzero(z == z_min[pix])
+        t_min = np.full(H * W, np.iinfo(np.int64).max)
+        np.minimum.at(t_min, pix[at_min], t[at_min])
+        best = at_min[t[at_min] == t_min[pix[at_min]]]
         pb, zb = pix[best], z[best]
         better = zb < zbuf[pb]  # strictly nearer: earlier chunks (lower triangle indices) win ties
         zbuf[pb[better]] = zb[better]
         winner[pb[better]] = t[best[better]]
+        w_win[pb[better]] = w[best[better]]
 
     covered = np.flatnonzero(winner >= 0)
     if covered.size == 0:
         return rgb, seg, depth
     t = winner[covered]
-    row, col = covered // W, covered % W
-    w = _barycentric(u[t], v[t], area[t], col.astype(np.float64), row.astype(np.float64))
-    w = np.clip(w, 0.0, 1.0)
+    w = np.clip(w_win[covered], 0.0, 1.0)
     w_persp = w * inv_z[t]
     w_persp /= w_persp.sum(axis=1, keepdims=True)  # perspective-correct barycentrics
     colour = np.einsum("pk,pkc->pc", w_persp, tri_col[t])
@@ -354,12 +379,25 @@ def render_frame(
     return rgb, seg, depth
 
 
-def _barycentric(u: np.ndarray, v: np.ndarray, area: np.ndarray, px: np.ndarray, py: np.ndarray) -> np.ndarray:
-    """Screen-space barycentrics (P, 3) of points (px, py) in triangles with corners (u, v) (P, 3), signed area (P,)."""
-    w0 = (u[:, 1] - px) * (v[:, 2] - py) - (u[:, 2] - px) * (v[:, 1] - py)
-    w1 = (u[:, 2] - px) * (v[:, 0] - py) - (u[:, 0] - px) * (v[:, 2] - py)
-    w2 = (u[:, 0] - px) * (v[:, 1] - py) - (u[:, 1] - px) * (v[:, 0] - py)
-    return np.stack([w0, w1, w2], axis=1) / area[:, None]
+@functools.lru_cache(maxsize=8)
+def _background(H: int, W: int, top: tuple[float, float, float], bottom: tuple[float, float, float]) -> np.ndarray:
+    """(H, W, 3) uint8 vertical gradient from `top` (first row) to `bottom` (last row); cached, read-only."""
+    rows = np.linspace(0.0, 1.0, H)[:, None]
+    bg = (1.0 - rows) * np.asarray(top) + rows * np.asarray(bottom)  # (H, 3)
+    rgb = np.broadcast_to(np.round(bg * 255.0).astype(np.uint8)[:, None, :], (H, W, 3)).copy()
+    rgb.flags.writeable = False
+    return rgb
+
+
+def _edge_functions(u_cols, v_cols, t: np.ndarray, px: np.ndarray, py: np.ndarray) -> list[np.ndarray]:
+    """Edge functions (e0, e1, e2), each (P,), of triangles t at points (px, py): e_k is twice the signed area of
+    the sub-triangle opposite corner k, so e_k / area are the screen-space barycentrics.
+
+    u_cols, v_cols: the corners' pixel coordinates as three (T,) arrays each.
+    """
+    u0, u1, u2 = (c[t] - px for c in u_cols)
+    v0, v1, v2 = (c[t] - py for c in v_cols)
+    return [u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0]
 
 
 def save_jpeg(path: str | Path, rgb: np.ndarray, quality: int = 90) -> None:

@@ -115,7 +115,9 @@ class SurfaceSDF:
             pts, fid = trimesh.sample.sample_surface(mesh, n, seed=seed)
         self.points = np.asarray(pts)
         self.normals = np.asarray(mesh.face_normals)[fid]
-        self.tree = cKDTree(self.points)
+        # The same exact nearest neighbours (hence distances and signs) as scipy's default tree; this layout
+        # answers these queries (hand vertices cm away from a densely sampled surface) about 2x faster.
+        self.tree = cKDTree(self.points, leafsize=32, balanced_tree=False, compact_nodes=False)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """x (..., 3) in the mesh frame -> signed distance (...,), negative inside."""
@@ -197,6 +199,31 @@ class HandPoser:
         out = self._mano(pose, trans)
         return out.verts.numpy(), out.joints16.numpy(), pose, trans
 
+    def translator(self, R_g: np.ndarray, flex: np.ndarray):
+        """palm_pos (3,) -> verts (V, 3) of the hand with a fixed rotation R_g (3, 3) and flexion flex (1, 5),
+        equal bit for bit to `forward(R_g[None], palm_pos[None], flex)[0][0]`.
+
+        The layer adds `trans` to the skinned vertices last, so the hand is skinned once (trans = 0) and each call
+        only adds its translation; the first call checks this against the layer, and if it does not hold (another
+        hand layer), every call runs the layer.
+        """
+        local = self.local_rotations(flex)
+        pose = np.concatenate([Rotation.from_matrix(R_g[None]).as_rotvec(), local.reshape(1, 45)], axis=1)
+        skinned = self._mano(pose, np.zeros((1, 3))).verts.numpy()[0]            # (V, 3)
+        j0 = self.rest_joints[0]
+        exact: list[bool] = []
+
+        def verts_at(palm_pos: np.ndarray) -> np.ndarray:
+            if exact and exact[0]:
+                trans = palm_pos[None] - (np.einsum("nij,j->ni", R_g[None], self.palm_rest - j0) + j0)  # as forward
+                return skinned + trans
+            ref = self.forward(R_g[None], palm_pos[None], flex)[0][0]
+            if not exact:
+                trans = palm_pos[None] - (np.einsum("nij,j->ni", R_g[None], self.palm_rest - j0) + j0)
+                exact.append(bool(np.array_equal(ref, skinned + trans)))
+            return ref
+        return verts_at
+
     def _mano(self, pose: np.ndarray, trans: np.ndarray):
         n = pose.shape[0]
         with torch.no_grad():
@@ -214,47 +241,100 @@ class Grasp:
     grasp_type: str
 
 
-def _signed(sdf: SurfaceSDF, T_world_obj: np.ndarray, x_world: np.ndarray) -> np.ndarray:
+def _to_object(T_world_obj: np.ndarray, x_world: np.ndarray) -> np.ndarray:
+    """World points (..., 3) -> the object frame (..., 3)."""
     R, t = T_world_obj[:3, :3], T_world_obj[:3, 3]
-    return sdf((x_world - t) @ R)
+    return (x_world - t) @ R
+
+
+def _signed(sdf: SurfaceSDF, T_world_obj: np.ndarray, x_world: np.ndarray) -> np.ndarray:
+    return sdf(_to_object(T_world_obj, x_world))
 
 
 def _surface_along(sdf, T_world_obj, origin, direction, max_dist=0.6, step=0.001):
     """First point along a ray from `origin` whose signed distance is <= 0 (None if the ray misses)."""
     s = np.arange(0.0, max_dist, step)
     pts = origin + s[:, None] * direction
-    d = _signed(sdf, T_world_obj, pts)
-    hit = np.flatnonzero(d <= 0)
-    return None if hit.size == 0 else pts[hit[0]]
+    local = _to_object(T_world_obj, pts)
+    for start in range(0, len(pts), 64):       # near to far, stopping at the first hit (the same point)
+        hit = np.flatnonzero(sdf(local[start:start + 64]) <= 0)
+        if hit.size:
+            return pts[start + hit[0]]
+    return None
+
+
+def _penetrates(sdf, T_world_obj, verts: np.ndarray, limit: float, probe: np.ndarray) -> np.ndarray:
+    """Ids of the vertices (V, 3) [m] whose distance to object-or-table is <= limit (empty: none penetrates).
+
+    Decides from the table, then from the `probe` vertices (those that penetrated last time) before querying
+    every vertex, so a failing pose usually costs no full query; a non-empty answer may list only some of them.
+    """
+    below = np.flatnonzero(verts[:, 2] <= limit)
+    if below.size:
+        return below
+    local = _to_object(T_world_obj, verts)
+    if probe.size:
+        bad = probe[sdf(local[probe]) <= limit]
+        if bad.size:
+            return bad
+    return np.flatnonzero(sdf(local) <= limit)
 
 
 def _first_stop(poser, sdf, T_world_obj, R_g, palm, fractions, stop_fn, levels, iters):
     """Per finger, the largest level before `stop_fn` first fires, by a sweep then bisection.
 
-    fractions(level (5,)) -> (5, 3) joint flex fractions; stop_fn(d (V,), tip_d (5,)) -> (5,) bool, where d is
-    the signed distance of every hand vertex to object-or-table and tip_d the tips' distance to the object.
+    fractions(level (5,)) -> (5, 3) joint flex fractions; stop_fn(k, d (n_k,), tip_d) -> bool for finger k, where
+    d is the signed distance of finger k's vertices (`poser.finger_verts`) to object-or-table and tip_d its tip's
+    distance to the object. The hand is posed for all levels of a sweep at once, but the distances (nearest-neighbour
+    queries, the cost of the grasp search) are only computed where the answer can change the result: a finger's
+    sweep levels up to its first stop, and the bisection steps of fingers whose interval is not already empty.
+    The result is the same as evaluating every finger at every level.
     """
-    def stops(lv: np.ndarray) -> np.ndarray:          # lv (L, 5) -> (L, 5) bool
+    finger_ids = [poser.finger_verts[f] for f in FINGERS]
+    tip_ids = poser.anchor_ids[:5]
+
+    def pose(lv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:   # lv (L, 5) -> object-frame verts (L, V, 3), z (L, V)
         fl = np.stack([fractions(x) for x in lv])
         n = len(lv)
         verts, *_ = poser.forward(np.repeat(R_g[None], n, 0), np.repeat(palm[None], n, 0), fl)
-        d_obj = _signed(sdf, T_world_obj, verts)
-        d = np.minimum(d_obj, verts[..., 2])
-        return np.stack([stop_fn(d[i], d_obj[i, poser.anchor_ids[:5]]) for i in range(n)])
+        return _to_object(T_world_obj, verts), verts[..., 2]
 
-    grid = np.repeat(levels[:, None], 5, 1)
-    hit = stops(grid)
+    def fires(local: np.ndarray, z: np.ndarray, fingers: list[int]) -> dict[int, bool]:  # one level: (V, 3), (V,)
+        sel = np.concatenate([finger_ids[k] for k in fingers] + [tip_ids[fingers]])
+        d_obj = sdf(local[sel])
+        out, at = {}, 0
+        for j, k in enumerate(fingers):
+            ids = finger_ids[k]
+            d = np.minimum(d_obj[at:at + len(ids)], z[ids])
+            out[k] = bool(stop_fn(k, d, d_obj[len(sel) - len(fingers) + j]))
+            at += len(ids)
+        return out
+
+    local, z = pose(np.repeat(levels[:, None], 5, 1))
+    first = np.full(5, -1)
+    pending = list(range(5))
+    for i in range(len(levels)):
+        fired = fires(local[i], z[i], pending)
+        for k in [k for k in pending if fired[k]]:
+            first[k] = i
+            pending.remove(k)
+        if not pending:
+            break
     lo, hi = np.full(5, levels[-1]), np.full(5, levels[-1])
     for k in range(5):
-        first = np.flatnonzero(hit[:, k])
-        if first.size:
+        if first[k] >= 0:
             lo[k] = hi[k] = levels[0]
-            if first[0] > 0:
-                lo[k], hi[k] = levels[first[0] - 1], levels[first[0]]
+            if first[k] > 0:
+                lo[k], hi[k] = levels[first[k] - 1], levels[first[k]]
     for _ in range(iters):
         mid = (lo + hi) / 2
-        fired = stops(mid[None])[0]
-        hi, lo = np.where(fired, mid, hi), np.where(fired, lo, mid)
+        open_ = [k for k in range(5) if lo[k] != hi[k]]   # an empty interval stays put whatever fires
+        if not open_:
+            break
+        local, z = pose(mid[None])
+        fired = fires(local[0], z[0], open_)
+        hit = np.array([fired.get(k, False) for k in range(5)])
+        hi, lo = np.where(hit, mid, hi), np.where(hit, lo, mid)
     return lo
 
 
@@ -266,16 +346,14 @@ def close_fingers(poser: HandPoser, sdf: SurfaceSDF, T_world_obj: np.ndarray, R_
     object or the table. Stage 2 keeps the proximal joint and curls the two distal joints further until the
     fingertip touches the object (CONTACT_STOP_M) or the finger would penetrate by more than 1.5 mm.
     """
-    fv = [poser.finger_verts[f] for f in FINGERS]
-
-    def stage1(d, tip_d):
-        return np.array([d[v].min() <= CONTACT_STOP_M for v in fv])
+    def stage1(k, d, tip_d):
+        return d.min() <= CONTACT_STOP_M
 
     f1 = _first_stop(poser, sdf, T_world_obj, R_g, palm, lambda x: np.repeat(x[:, None], 3, 1), stage1,
                      np.linspace(OPEN_FLEX, 1.0, 23), 6)
 
-    def stage2(d, tip_d):
-        return np.array([(tip_d[k] <= CONTACT_STOP_M) or (d[v].min() < -0.0015) for k, v in enumerate(fv)])
+    def stage2(k, d, tip_d):
+        return tip_d <= CONTACT_STOP_M or d.min() < -0.0015
 
     def curl(g):
         return np.stack([f1, np.minimum(f1 + g, 1.0), np.minimum(f1 + g, 1.0)], axis=1)
@@ -314,20 +392,22 @@ def fit_grasp(poser: HandPoser, sdf: SurfaceSDF, T_world_obj: np.ndarray, extent
         return None
     palm = hit - 0.004 * n_w
     # Slide the palm back out until the open hand does not penetrate object or table.
-    flex_open = np.full((1, 5), OPEN_FLEX)
+    open_hand_at = poser.translator(R_g, np.full((1, 5), OPEN_FLEX))
+    probe = np.zeros(0, dtype=np.int64)
     for _ in range(40):
-        verts, *_ = poser.forward(R_g[None], palm[None], flex_open)
-        d = np.minimum(_signed(sdf, T_world_obj, verts[0]), verts[0, :, 2])
-        if d.min() > -0.001:
+        probe = _penetrates(sdf, T_world_obj, open_hand_at(palm), -0.001, probe)
+        if probe.size == 0:
             break
         palm = palm - 0.002 * n_w
     else:
         return None
     flex = close_fingers(poser, sdf, T_world_obj, R_g, palm)
     verts, *_ = poser.forward(R_g[None], palm[None], flex[None])
+    if verts[0, :, 2].min() < -0.004:
+        return None
     d_obj = _signed(sdf, T_world_obj, verts[0])
     touching = d_obj[poser.anchor_ids] <= CONTACT_GATE_M
-    if d_obj.min() < -0.004 or verts[0, :, 2].min() < -0.004:
+    if d_obj.min() < -0.004:
         return None
     if touching.sum() < 2 or not touching[:5].any():
         return None

@@ -5,10 +5,17 @@ from dhoi_bench.configs import DataSynthConfig
 
 
 def synth(cfg: DataSynthConfig) -> int:
-    """Generate (or finish generating) the built-in dataset (`dhoi_bench.synthdata.generate_dataset`)."""
-    from dhoi_bench.synthdata import generate_dataset
+    """Generate (or finish generating) the built-in dataset (`dhoi_bench.synthdata.generate_dataset`); exit status
+    130 after Ctrl-C, with one line saying how many sequences are complete."""
+    import sys
 
-    generate_dataset(cfg)
+    from dhoi_bench.synthdata import SynthInterrupted, generate_dataset
+
+    try:
+        generate_dataset(cfg)
+    except SynthInterrupted as exc:
+        print(f"dhoi-bench: {exc}", file=sys.stderr)
+        return 130
     return 0
 
 
