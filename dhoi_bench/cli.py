@@ -55,6 +55,16 @@ def _leaderboard(cfg: configs.LeaderboardConfig) -> int:
     return run(cfg)
 
 
+def _viz_recon(cfg: configs.VizReconConfig) -> int:
+    from dhoi_bench.commands.viz import recon
+    return recon(cfg)
+
+
+def _viz_retarget(cfg: configs.VizRetargetConfig) -> int:
+    from dhoi_bench.commands.viz import retarget
+    return retarget(cfg)
+
+
 def _hand_info(cfg: configs.HandInfoConfig) -> int:
     from dhoi_bench.commands.hand import info
     return info(cfg)
@@ -78,6 +88,8 @@ COMMANDS: list[tuple[str, str | None, type, Callable, str]] = [
     ("leaderboard", None, configs.LeaderboardConfig, _leaderboard, "build the leaderboard tables"),
     ("hand", "info", configs.HandInfoConfig, _hand_info, "print statistics of the hand model"),
     ("hand", "export", configs.HandExportConfig, _hand_export, "export the bundled hand as a MANO pickle"),
+    ("viz", "recon", configs.VizReconConfig, _viz_recon, "overlay every source's hand and object on a clip's frames"),
+    ("viz", "retarget", configs.VizRetargetConfig, _viz_retarget, "a human clip beside its robot replay and policy"),
 ]
 
 

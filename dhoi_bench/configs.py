@@ -273,6 +273,8 @@ class VizRetargetConfig:
     episode_seed: int = _help("reset seed of the policy's episode (1000000 = the first episode `rl` scores)",
                               default=1_000_000)
     out: Path = _help("output .mp4", default=Path("runs/viz/retarget.mp4"))
+    camera: Literal["side", "view"] = _help("robot panels: side = beside the object's start, view = the scene's "
+                                            "camera (behind the forearm)", default="side")
     width: int = _help("panel width [px]", default=320)
     height: int = _help("panel height [px]", default=240)
     progress: bool = _help("show a progress bar", default=True)

@@ -27,7 +27,7 @@ def test_no_top_level_core_envs_retarget(tmp_path):
 
 def test_cli_has_every_subcommand():
     names = {c for c, *_ in COMMANDS}
-    assert names == {"data", "train", "reconstruct", "retarget", "rl", "sweep", "leaderboard", "hand"}
+    assert names == {"data", "train", "reconstruct", "retarget", "rl", "sweep", "leaderboard", "hand", "viz"}
 
 
 def test_cli_rejects_bad_config_cleanly(capsys):
