@@ -13,7 +13,8 @@ dataset an uninterrupted run writes (tests/test_synthdata.py).
 
 Interrupt. On Ctrl-C (SIGINT to the main process, or to the whole process group: the workers ignore SIGINT)
 the queued sequences are dropped and the worker processes are terminated (SIGTERM: a worker in the middle of
-a sequence removes its temporary file and exits; that sequence stays unrecorded), and `generate_dataset`
+a sequence removes its temporary file and exits; one still busy after 2 s is killed and its temporary files
+removed by the main process; that sequence stays unrecorded), and `generate_dataset`
 raises `SynthInterrupted` with the number of complete sequences.
 """
 from __future__ import annotations
@@ -191,6 +192,8 @@ def generate_dataset(cfg: DataSynthConfig) -> int:
             _run_pool(todo, min(cfg.workers, len(todo)), bar)
     except KeyboardInterrupt:
         bar.close()
+        for path in root.rglob(".*.tmp"):  # left by a worker killed mid-write; its sequence is not recorded
+            path.unlink(missing_ok=True)
         keys = {"/".join(sequence_names(s, i)) for s, i in objects}
         raise SynthInterrupted(len(_done_sequences(root) & keys), total) from None
     bar.close()
@@ -205,7 +208,24 @@ def _run_pool(todo: list, workers: int, bar) -> None:
             bar.update()
         pool.close()
     except BaseException:
-        pool.terminate()    # drops the queued jobs; SIGTERM to the workers, which exit within a moment
+        _stop_workers(pool)
         raise
     finally:
         pool.join()
+
+
+def _stop_workers(pool, grace_s: float = 2.0) -> None:
+    """SIGTERM every worker (one mid-sequence unwinds and removes its temporary file), SIGKILL those still alive
+    after `grace_s` (one stuck in a long C call), then terminate the pool (drops the queued jobs)."""
+    import time
+
+    procs = list(getattr(pool, "_pool", ()))  # multiprocessing.Pool keeps its worker processes there
+    for proc in procs:
+        if proc.exitcode is None:
+            proc.terminate()
+    deadline = time.monotonic() + grace_s
+    for proc in procs:
+        proc.join(max(0.0, deadline - time.monotonic()))
+        if proc.exitcode is None:
+            proc.kill()
+    pool.terminate()
