@@ -46,8 +46,9 @@ def build_pairs(cfg: TrainConfig):
 
 def build_physics(cfg: TrainConfig, pairs, clips):
     """(PhysicsFn or None, pairs): the physics terms over `pairs` (contexts per clip, statistics fitted on the
-    GT clips; None when both terms are off or weighted 0), and the pairs with GT contact flags filled from
-    geometry (`physics_loss.geometric_contact`) where the dataset has none."""
+    GT clips and their estimates: L_dyn scales from the estimates' errors, the residual actuation prior; None when
+    both terms are off or weighted 0), and the pairs with GT contact flags filled from geometry
+    (`physics_loss.geometric_contact`) where the dataset has none."""
     use_dyn = cfg.use_dyn and cfg.lambda_dyn > 0
     use_act = cfg.use_act and cfg.lambda_act > 0
     if not (use_dyn or use_act):
@@ -80,8 +81,10 @@ def build_physics(cfg: TrainConfig, pairs, clips):
         contacts[cid] = (geometric_contact(states[cid], by_clip[cid]) if gt_contact is None
                          else torch.as_tensor(gt_contact))
     pairs = [replace(p, gt=p.gt.replace(contact=contacts[c.clip_id].numpy())) for p, c in zip(pairs, clips)]
-    stats = fit_physics_stats(list(states.values()), [by_clip[cid] for cid in states], list(contacts.values()),
-                              PriorConfig(family=cfg.prior, nu=cfg.prior_nu))
+    # L_dyn scales and the residual actuation prior come from the input estimates' errors (one entry per pair).
+    estimates = [trajectory_to_state(p.est, as_tensor=True, dtype=torch.float64) for p in pairs]
+    stats = fit_physics_stats([states[c.clip_id] for c in clips], contexts, [contacts[c.clip_id] for c in clips],
+                              PriorConfig(family=cfg.prior, nu=cfg.prior_nu), estimates=estimates)
     stats.save(Path(cfg.out) / "physics_stats.npz")
     return make_physics_fn(contexts, stats, use_dyn=use_dyn, use_act=use_act), pairs
 

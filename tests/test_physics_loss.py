@@ -69,3 +69,21 @@ def test_cached_gt_dynamics_give_the_same_losses(batch):
         out = fn(noisy, x, b)
         for k in ("l_dyn", "l_act"):
             torch.testing.assert_close(out[k], direct[k], rtol=1e-12, atol=0)
+
+
+def test_residual_stats_from_estimates_and_old_stats_files(batch, tmp_path):
+    from dhoi_bench.core.physics.physics_loss import PhysicsStats
+
+    trajs, ctxs, x, contact = batch
+    est = x + 0.005 * torch.randn(x.shape, generator=torch.Generator().manual_seed(1), dtype=x.dtype)
+    stats = fit_physics_stats(list(x), ctxs, list(contact), estimates=list(est))
+    assert stats.act_mode == "residual" and (stats.prior.mu == 0).all() and stats.w_spread is not None
+    zero = physics_terms(x, x, ctxs, contact, stats)
+    assert zero["l_dyn"].item() == 0.0 and zero["l_act"].item() == pytest.approx(0.0, abs=1e-12)
+    on_input = physics_terms(est, x, ctxs, contact, stats)
+    assert on_input["l_dyn"].item() > 0 and on_input["l_act"].item() > 0
+    # a statistics file from before the residual prior (scales only) loads as the marginal prior
+    stats.prior.save(tmp_path / "old.prior.npz")
+    np.savez(tmp_path / "old.npz", tau_scale=stats.tau_scale.numpy(), w_scale=stats.w_scale.numpy())
+    old = PhysicsStats.load(tmp_path / "old.npz")
+    assert old.act_mode == "marginal" and old.w_spread is None

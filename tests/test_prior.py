@@ -60,6 +60,28 @@ def test_gaussian_and_laplace_fits_are_the_closed_form_mles(t_samples):
         np.testing.assert_allclose([lp.mu[d], lp.sigma[d]], st.laplace.fit(x[:, d]), rtol=1e-6)
 
 
+def test_fixed_location_fits_match_scipy_floc(t_samples):
+    x, _ = t_samples
+    x = x - np.median(x, axis=0)  # residual-like samples around 0
+    for fam in ("student_t", "gaussian", "laplace", "cauchy"):
+        prior = fit_prior(x, PriorConfig(family=fam, location=0.0))
+        np.testing.assert_array_equal(prior.mu, np.zeros(3))
+        for d in range(3):
+            if fam == "student_t":
+                nu_s, _, scale_s = st.t.fit(x[:, d], 3.0, floc=0.0, scale=np.std(x[:, d]) / 3)
+                ours = -st.t.logpdf(x[:, d], prior.nu[d], 0.0, prior.sigma[d]).sum()
+                assert ours <= -st.t.logpdf(x[:, d], nu_s, 0.0, scale_s).sum() + 1e-6
+                np.testing.assert_allclose([prior.nu[d], prior.sigma[d]], [nu_s, scale_s], rtol=1e-2)
+            elif fam == "cauchy":
+                _, scale_s = st.cauchy.fit(x[:, d], floc=0.0)
+                np.testing.assert_allclose(prior.sigma[d], scale_s, rtol=2e-3)
+            else:
+                dist = st.norm if fam == "gaussian" else st.laplace
+                np.testing.assert_allclose(prior.sigma[d], dist.fit(x[:, d], floc=0.0)[1], rtol=1e-6)
+    with pytest.raises(ValidationError, match="location"):
+        PriorConfig(location=float("nan"))
+
+
 def test_near_gaussian_data_gets_a_large_nu():
     x = np.random.default_rng(1).normal(2.0, 0.5, size=(N, 2))
     prior = fit_prior(x)

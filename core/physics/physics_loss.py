@@ -1,38 +1,66 @@
 """The physics terms of the training loss: L_dyn and L_act of DynamicHOI (paper Eq. ldyn, lact) on state tensors.
 
 Glossary: B clips in a batch, T frames, D = 108 state dims (see `dhoi_bench.core.state`), K = 6 anchors,
-P object surface samples.
+P object surface samples, Q = 51 hand generalized coordinates.
 
 Per clip, a `PhysicsContext` holds everything that does not change during training: the articulated hand of
 the clip's betas with gravity in the clip's frame, the object's mass, centre of mass, inertia and surface
-samples, and the frame rate. `clip_dynamics` turns a state trajectory into hand generalized forces
-tau (T, 51), object wrench w (T, 6) and active actuation a (T, 51) = tau + J_c^T f, where f are the contact
-forces that explain w through the gated anchors (`dhoi_bench.core.physics.contact`). `PhysicsStats` holds the
-per-coordinate scales of tau and w (their GT standard deviation over the training set) and the actuation prior
-fitted on GT training actuation; `physics_terms` evaluates both losses for a batch. The loop over clips is
-over B only; everything inside is vectorised over frames.
+samples, and the frame rate. A state trajectory gives hand generalized forces tau (T, 51), object wrench w (T, 6)
+and active actuation a (T, 51) = tau + J_c^T f, where f are the contact forces that explain w through the gated
+anchors (`dhoi_bench.core.physics.contact`). `batch_dynamics` computes them for a whole batch (B, T) at once,
+clips with different hands, objects, gravity and frame rate included; `clip_dynamics` is the same for one clip
+through `HandDynamics` and `object_dynamics` (the reference the batched path is tested against, to 1e-10).
+
+Contact gating (training): the anchors that may carry force are those within CONTACT_THRESHOLD_M of the object
+surface *in the ground truth* (`gate` of the GT dynamics); the prediction's forces are inferred through the same
+anchors, at the prediction's own anchor positions and wrench. Thresholds on the predicted geometry are not used:
+they let a prediction switch contact forces off by moving the fingers away. Pulling is allowed (PUSH_ONLY = False):
+the unilateral active set is discontinuous in the prediction, and on kinematically attached grasps whose gated
+anchors cannot push the wrench it produces forces of tens of newtons.
+
+The terms (`physics_terms`; statistics in `PhysicsStats`, fitted by `fit_physics_stats` on training clips and
+their input estimates y):
+- L_dyn = mean_t 1/4 sum_g mean_{d in g} rho(e_{t,d}), e = [(tau_pred - tau_gt) / s_tau, (w_pred - w_gt) / s_w],
+  over the groups hand translation, hand rotations, object force, object torque (`losses.l_dyn`, Charbonnier rho);
+  s = `losses.robust_scale` of the input errors tau(y) - tau(gt), w(y) - w(gt), so each coordinate, and each group,
+  carries the same part of the loss on the training inputs (without estimates: the GT spreads, a fallback).
+- L_act = mean_t alpha_t c_t sum_d [nll_d(a_pred - a_gt) - nll_d(0)] ("residual" prior, the default with estimates):
+  a per-DoF family (Student-t with fitted nu_d by default) with location 0, fitted on the input's actuation
+  residuals a(y) - a(gt) in GT contact frames; c_t = GT contact, alpha_t = `losses.activity_weight`. Its minimum is
+  the ground truth. The paper's marginal prior on a itself ("marginal", fitted on GT actuation in gated GT contact
+  frames; used when no estimates are given) cannot be: removing the contact forces (a = tau) moves a towards the
+  centre of every DoF whose contact torque J_c^T f is not of one sign across grasps (|mean| < spread), which holds
+  for most finger DoFs, so the marginal prior scores the truth without contact forces better than the truth (on 8
+  built-in clips, 4 folds of 6 fitting / 2 held-out clips: in every fold); the residual prior ranks the truth first
+  by construction.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Literal, NamedTuple, Sequence
 
 import numpy as np
 import torch
 
 from dhoi_bench.core.physics.contact import (active_actuation, anchor_surface_query, contact_gate, grasp_map,
-                                     infer_contact_forces, pose_points)
-from dhoi_bench.core.physics.dynamics import HandDynamics
+                                             infer_contact_forces, pose_points)
+from dhoi_bench.core.physics.dynamics import HandDynamics, rnea_kernel
 from dhoi_bench.core.files import read_npz
-from dhoi_bench.core.errors import FormatError, MissingFileError
+from dhoi_bench.core.errors import FormatError, MissingFileError, ShapeError, ValidationError
 from dhoi_bench.core.physics.kinematics import finite_differences, generalized_coordinates
-from dhoi_bench.core.physics.losses import activity_weight, coordinate_scale, l_act, l_dyn
+from dhoi_bench.core.physics.losses import (activity_weight, coordinate_scale, dyn_group_terms, l_act, l_dyn,
+                                            robust_scale)
 from dhoi_bench.core.physics.object_dynamics import mass_properties, object_wrench
 from dhoi_bench.core.physics.prior import ActuationPrior, PriorConfig, fit_prior
+from dhoi_bench.core.rotations import so3_log
 from dhoi_bench.core.state import state_to_rotations
 from dhoi_bench.core.trajectory import atomic_write_bytes
 
-CONTACT_THRESHOLD_M = 0.01  # an anchor closer than this to the object surface may push on it
+CONTACT_THRESHOLD_M = 0.01  # an anchor closer than this to the (GT) object surface may push on it
+PUSH_ONLY = False           # unilateral contact forces (see the module docstring)
+ActMode = Literal["residual", "marginal"]
+ACT_MODES: tuple[str, ...] = ("residual", "marginal")
 
 
 @dataclass
@@ -62,8 +90,13 @@ def make_context(layer, traj, mesh, mass: float, n_surface: int = 256, seed: int
                           gravity=gravity, fps=float(traj.fps))
 
 
-def clip_dynamics(x: torch.Tensor, ctx: PhysicsContext) -> dict[str, torch.Tensor]:
-    """tau (T, 51) [N, N m], wrench (T, 6), actuation (T, 51), gate (T, K) of one clip's state x (T, D)."""
+# ------------------------------------------------------------------------------------------ one clip (reference)
+def clip_dynamics(x: torch.Tensor, ctx: PhysicsContext, gate: torch.Tensor | None = None,
+                  push_only: bool = PUSH_ONLY) -> dict[str, torch.Tensor]:
+    """tau (T, 51) [N, N m], wrench (T, 6), actuation (T, 51), gate (T, K) of one clip's state x (T, D).
+
+    gate: (T, K) anchors allowed to carry force (the GT's gate when scoring a prediction); None = this state's
+    own geometric gate (anchor within CONTACT_THRESHOLD_M of the surface)."""
     x = x.to(torch.float64)
     hand_R, hand_t, obj_R, obj_t = state_to_rotations(x)
     q = generalized_coordinates(hand_R, hand_t)
@@ -76,9 +109,13 @@ def clip_dynamics(x: torch.Tensor, ctx: PhysicsContext) -> dict[str, torch.Tenso
     surf = pose_points(ctx.surface, obj_R, obj_t)                           # (T, P, 3)
     nrm = pose_points(ctx.normals, obj_R, torch.zeros_like(obj_t))
     query = anchor_surface_query(anchors, surf, nrm)
-    gate = contact_gate(query.distance, CONTACT_THRESHOLD_M)
+    if gate is None:
+        gate = contact_gate(query.distance, CONTACT_THRESHOLD_M)
+    elif gate.shape != query.distance.shape:
+        raise ShapeError(f"gate: got shape {tuple(gate.shape)}, expected {tuple(query.distance.shape)} (T, K)")
+    gate = gate.to(torch.float64)
     com = pose_points(ctx.com_body[None], obj_R, obj_t)[..., 0, :]
-    f = infer_contact_forces(grasp_map(anchors, com), w, gate, query.normal)
+    f = infer_contact_forces(grasp_map(anchors, com), w, gate, query.normal if push_only else None)
     return {"tau": tau, "wrench": w, "actuation": active_actuation(tau, J_c, f), "gate": gate}
 
 
@@ -89,20 +126,254 @@ def geometric_contact(x: torch.Tensor, ctx: PhysicsContext, min_anchors: int = 2
         return clip_dynamics(x, ctx)["gate"].sum(-1) >= min_anchors
 
 
+# ------------------------------------------------------------------------------------------ a batch of clips
+class _Batch(NamedTuple):
+    """Per-clip constants of B contexts, stacked (float64)."""
+
+    rnea: tuple            # (levels, gather, order, inv_order, params: 13 x (16, B)) of the shared MANO tree
+    gravity: torch.Tensor  # (B, 3)
+    fps: torch.Tensor      # (B,)
+    mass: torch.Tensor     # (B,)
+    com_body: torch.Tensor  # (B, 3)
+    inertia_body: torch.Tensor  # (B, 3, 3)
+    surface: torch.Tensor  # (B, P, 3)
+    normals: torch.Tensor  # (B, P, 3)
+    joints_rest: torch.Tensor  # (B, 16, 3)
+    parents: tuple[int, ...]
+    anchor_ids: torch.Tensor  # (B, K) long
+    anchor_offsets: torch.Tensor  # (B, K, 3)
+
+
+def _pad_points(x: torch.Tensor, n: int) -> torch.Tensor:
+    """Repeat the first row up to n rows (a repeated surface sample changes no nearest-sample query)."""
+    return torch.cat([x, x[:1].expand(n - len(x), 3)]) if len(x) < n else x
+
+
+def _stack(contexts: Sequence[PhysicsContext]) -> _Batch:
+    hands = [c.hand for c in contexts]
+    h0 = hands[0]
+    if any(h.parents.tolist() != h0.parents.tolist() for h in hands):
+        raise ValidationError("batch_dynamics: every clip's hand must share one kinematic tree")
+    f64 = torch.float64
+    per = [h._params(f64, torch.device("cpu")) for h in hands]  # kernel parameters, cached per hand
+    params = tuple(torch.cat([p[0][i] for p in per], 1) for i in range(13))
+    P = max(len(c.surface) for c in contexts)
+    st = lambda xs: torch.stack([torch.as_tensor(v, dtype=f64) for v in xs])  # noqa: E731
+    return _Batch(rnea=(h0._levels, per[0][1], per[0][2], per[0][3], params),
+                  gravity=st([h.gravity for h in hands]), fps=st([c.fps for c in contexts]),
+                  mass=st([c.mass for c in contexts]), com_body=st([c.com_body for c in contexts]),
+                  inertia_body=st([c.inertia_body for c in contexts]),
+                  surface=st([_pad_points(c.surface, P) for c in contexts]),
+                  normals=st([_pad_points(c.normals, P) for c in contexts]),
+                  joints_rest=st([h.joints_rest for h in hands]), parents=tuple(h0.parents.tolist()),
+                  anchor_ids=torch.stack([h.anchor_link_ids for h in hands]),
+                  anchor_offsets=st([h.anchor_offsets for h in hands]))
+
+
+def _rot_z(R, c, s):  # R Rz(a) for R as its 3 columns, each (..., 3)
+    return (c * R[0] + s * R[1], c * R[1] - s * R[0], R[2])
+
+
+def _rot_x(R, c, s):  # R Rx(b)
+    return (R[0], c * R[1] + s * R[2], c * R[2] - s * R[1])
+
+
+def _rot_y(R, c, s):  # R Ry(c)
+    return (c * R[0] - s * R[2], R[1], s * R[0] + c * R[2])
+
+
+def _anchor_kinematics(q: torch.Tensor, bt: _Batch) -> tuple[torch.Tensor, torch.Tensor]:
+    """Anchor positions (B, T, K, 3) and Jacobian (B, T, 3K, 51) with per-clip rest joints and anchors: the maths
+    of `kinematics.forward_kinematics` / `point_jacobian` (R_j = R_parent Rz(a) Rx(b) Ry(c), hinge axes z, x, y),
+    walked by tree depth with all links of a depth at once and rotations kept as columns (no 3x3 products), and
+    Jacobian columns only for (anchor, ancestor link) pairs."""
+    B, T = q.shape[:2]
+    par = bt.parents
+    depth = [0] * 16
+    for j in range(1, 16):
+        depth[j] = depth[par[j]] + 1
+    levels = [[j for j in range(16) if depth[j] == d] for d in range(max(depth) + 1)]
+    pos = {j: i for lv in levels for i, j in enumerate(lv)}
+    e = q[..., 3:].reshape(B, T, 16, 3)
+    cos, sin = torch.cos(e), torch.sin(e)
+    J = bt.joints_rest[:, None]  # (B, 1, 16, 3)
+    cols_lv, x_lv, ax_lv = [], [], []
+    for d, ids in enumerate(levels):
+        idx = torch.tensor(ids)
+        if d == 0:
+            eye = torch.eye(3, dtype=q.dtype)
+            Rp = tuple(eye[:, i].expand(B, T, len(ids), 3) for i in range(3))
+            x = (q[..., :3] + J[..., 0, :]).unsqueeze(-2).expand(B, T, len(ids), 3)
+        else:
+            pidx = torch.tensor([pos[par[j]] for j in ids])
+            Rp = tuple(c.index_select(2, pidx) for c in cols_lv[-1])
+            off = J[..., idx, :] - J[..., [par[j] for j in ids], :]  # (B, 1, L, 3)
+            x = x_lv[-1].index_select(2, pidx) + sum(Rp[i] * off[..., i:i + 1] for i in range(3))
+        c, s = cos[..., idx, :], sin[..., idx, :]  # (B, T, L, 3)
+        R1 = _rot_z(Rp, c[..., 0:1], s[..., 0:1])
+        R2 = _rot_x(R1, c[..., 1:2], s[..., 1:2])
+        cols_lv.append(_rot_y(R2, c[..., 2:3], s[..., 2:3]))
+        ax_lv.append(torch.stack([Rp[2], R1[0], R2[1]], -2))  # (B, T, L, 3 hinges, 3)
+        x_lv.append(x)
+    order = [j for lv in levels for j in lv]
+    inv = torch.tensor([order.index(j) for j in range(16)])
+    R_cols = [torch.cat([cl[i] for cl in cols_lv], 2).index_select(2, inv) for i in range(3)]  # 3 x (B, T, 16, 3)
+    x = torch.cat(x_lv, 2).index_select(2, inv)      # (B, T, 16, 3)
+    ax = torch.cat(ax_lv, 2).index_select(2, inv)    # (B, T, 16, 3, 3)
+    ids = bt.anchor_ids  # (B, K)
+    K = ids.shape[1]
+    g = ids[:, None, :, None].expand(B, T, K, 3)
+    off = bt.anchor_offsets[:, None]  # (B, 1, K, 3)
+    p = torch.gather(x, 2, g) + sum(torch.gather(R_cols[i], 2, g) * off[..., i:i + 1] for i in range(3))
+    # (anchor k, ancestor link j) pairs of any clip, with a per-clip mask when the clips' anchors differ
+    chains = {}
+    for b in range(B):
+        for k, j in enumerate(ids[b].tolist()):
+            while j >= 0:
+                chains.setdefault((k, j), torch.zeros(B, dtype=q.dtype))[b] = 1.0
+                j = par[j]
+    pairs = sorted(chains)
+    pk, pj = torch.tensor([k for k, _ in pairs]), torch.tensor([j for _, j in pairs])
+    lever = (p.index_select(2, pk) - x.index_select(2, pj)).unsqueeze(-2)  # (B, T, n, 1, 3)
+    a = ax.index_select(2, pj)  # (B, T, n, 3, 3)
+    cols = torch.stack([a[..., 1] * lever[..., 2] - a[..., 2] * lever[..., 1],
+                        a[..., 2] * lever[..., 0] - a[..., 0] * lever[..., 2],
+                        a[..., 0] * lever[..., 1] - a[..., 1] * lever[..., 0]], -1)  # axis x lever
+    mask = torch.stack([chains[pr] for pr in pairs], 1)  # (B, n)
+    if not bool((mask == 1).all()):
+        cols = cols * mask[:, None, :, None, None]
+    hinge = torch.zeros(B, T, K * 16, 3, 3, dtype=q.dtype).index_copy(2, pk * 16 + pj, cols)
+    hinge = hinge.reshape(B, T, K, 48, 3).transpose(-1, -2)  # (B, T, K, 3 xyz, 48)
+    jac = torch.cat([torch.eye(3, dtype=q.dtype).expand(B, T, K, 3, 3), hinge], -1)
+    return p, jac.reshape(B, T, 3 * K, 51)
+
+
+def _log_step(rel: torch.Tensor) -> torch.Tensor:
+    """so3_log of per-frame rotation steps (..., 3, 3) with a finite gradient at the identity (a resting object):
+    `rotations.so3_log`'s quaternion route takes sqrt(0) there. Steps under 1e-4 rad use the skew part,
+    v (1 + |v|^2 / 6) with v = vee(R - R^T) / 2 = sin(theta) axis (error O(theta^5)); so3_log only sees the others."""
+    v = 0.5 * torch.stack([rel[..., 2, 1] - rel[..., 1, 2], rel[..., 0, 2] - rel[..., 2, 0],
+                           rel[..., 1, 0] - rel[..., 0, 1]], -1)
+    n2 = (v * v).sum(-1, keepdim=True)
+    small = (n2 < 1e-8) & ((rel[..., 0, 0] + rel[..., 1, 1] + rel[..., 2, 2]) > 0)[..., None]
+    safe = torch.where(small[..., None], _QUARTER_TURN_X.to(rel), rel)
+    return torch.where(small, v * (1.0 + n2 / 6.0), so3_log(safe))
+
+
+_QUARTER_TURN_X = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]], dtype=torch.float64)
+
+
+def _object_wrench(R: torch.Tensor, t: torch.Tensor, bt: _Batch) -> torch.Tensor:
+    """(B, T, 6) wrench with per-clip mass, inertia, com, gravity and fps; the scheme of
+    `object_dynamics.object_kinematics` / `newton_euler_wrench` (rotation steps by `_log_step`)."""
+    dt = (1.0 / bt.fps)[:, None, None]
+    com = torch.einsum("btij,bj->bti", R, bt.com_body) + t
+    v_mid = (com[:, 1:] - com[:, :-1]) / dt
+    rel = R[:, :-1].transpose(-1, -2) @ R[:, 1:]
+    w_mid = torch.einsum("...ij,...j->...i", R[:, :-1], _log_step(rel)) / dt
+    pad = lambda m: torch.cat([m[:, :1], m, m[:, -1:]], 1)  # noqa: E731
+    ang_vel = torch.cat([w_mid[:, :1], 0.5 * (w_mid[:, 1:] + w_mid[:, :-1]), w_mid[:, -1:]], 1)
+    com_acc = pad((v_mid[:, 1:] - v_mid[:, :-1]) / dt)
+    ang_acc = pad((w_mid[:, 1:] - w_mid[:, :-1]) / dt)
+    force = bt.mass[:, None, None] * (com_acc - bt.gravity[:, None])
+    inertia = bt.inertia_body
+
+    def inertia_world(v: torch.Tensor) -> torch.Tensor:
+        vb = torch.einsum("...ji,...j->...i", R, v)
+        return torch.einsum("...ij,...j->...i", R, torch.einsum("bij,btj->bti", inertia, vb))
+
+    torque = inertia_world(ang_acc) + torch.cross(ang_vel, inertia_world(ang_vel), dim=-1)
+    return torch.cat([force, torque], -1)
+
+
+def _surface_query(anchors: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
+                   bt: _Batch) -> tuple[torch.Tensor, torch.Tensor]:
+    """Signed distance (B, T, K) [m] of each anchor to its nearest surface sample, and that sample's outward normal
+    (B, T, K, 3) in the world: `contact.anchor_surface_query`, computed in the object frame (anchors moved by
+    R^T (p - t)) so that the P samples are never posed; distances and the argmin are rotation invariant."""
+    B, T, K = anchors.shape[:3]
+    p_body = torch.einsum("btji,btkj->btki", R, anchors - t[..., None, :]).reshape(B, T * K, 3)
+    idx = torch.cdist(p_body.detach(), bt.surface).argmin(-1)  # (B, T K)
+    g = idx[..., None].expand(B, T * K, 3)
+    s_body, n_body = torch.gather(bt.surface, 1, g), torch.gather(bt.normals, 1, g)
+    dist = ((p_body - s_body) * n_body).sum(-1).reshape(B, T, K)
+    return dist, torch.einsum("btij,btkj->btki", R, n_body.reshape(B, T, K, 3))
+
+
+def batch_dynamics(x: torch.Tensor, contexts: Sequence[PhysicsContext], gate: torch.Tensor | None = None,
+                   push_only: bool = PUSH_ONLY, actuation: bool = True) -> dict[str, torch.Tensor]:
+    """`clip_dynamics` of every clip of a batch at once: x (B, T, D) -> tau (B, T, 51), wrench (B, T, 6),
+    actuation (B, T, 51) and gate (B, T, K) (the given one, or each state's own geometric gate).
+
+    Contexts may differ in hand (betas, side), object, gravity and fps; their hands must share MANO's tree.
+    actuation=False skips the contact part (the returned dict then has tau and wrench only).
+    """
+    if x.ndim != 3 or len(contexts) != x.shape[0]:
+        raise ShapeError(f"batch_dynamics: x {tuple(x.shape)} must be (B, T, D) with B = {len(contexts)} contexts")
+    x = x.to(torch.float64)
+    bt = _stack(contexts)
+    B, T = x.shape[:2]
+    hand_R, hand_t, obj_R, obj_t = state_to_rotations(x)
+    q = generalized_coordinates(hand_R, hand_t)  # (B, T, 51)
+    fps = bt.fps.tolist()
+    if all(f == fps[0] for f in fps):
+        qd, qdd = finite_differences(q, fps[0])
+    else:
+        qd, qdd = finite_differences(q, 1.0)
+        qd, qdd = qd * bt.fps[:, None, None], qdd * (bt.fps ** 2)[:, None, None]
+    levels, gather, order, inv_order, params = bt.rnea
+    params = tuple(p.repeat_interleave(T, 1) for p in params)  # (16, B T): frame n belongs to clip n // T
+    grav = bt.gravity.repeat_interleave(T, 0).t()  # (3, B T)
+    flat = lambda v: v.reshape(B * T, 51)  # noqa: E731
+    tau = rnea_kernel(levels, gather, flat(q), flat(qd), flat(qdd), grav, order, inv_order, params).reshape(B, T, 51)
+    w = _object_wrench(obj_R, obj_t, bt)
+    out = {"tau": tau, "wrench": w}
+    if not actuation:
+        return out
+    anchors, J_c = _anchor_kinematics(q, bt)
+    normals = None
+    if gate is None or push_only:
+        dist, normals = _surface_query(anchors, obj_R, obj_t, bt)
+        if gate is None:
+            gate = contact_gate(dist, CONTACT_THRESHOLD_M)
+    if gate.shape != anchors.shape[:-1]:
+        raise ShapeError(f"gate: got shape {tuple(gate.shape)}, expected {tuple(anchors.shape[:-1])} (B, T, K)")
+    gate = gate.to(torch.float64)
+    com = torch.einsum("btij,bj->bti", obj_R, bt.com_body) + obj_t
+    f = infer_contact_forces(grasp_map(anchors, com), w, gate, normals if push_only else None)
+    out.update(actuation=active_actuation(tau, J_c, f), gate=gate)
+    return out
+
+
+# ------------------------------------------------------------------------------------------ statistics
 @dataclass(frozen=True)
 class PhysicsStats:
-    """Training-set statistics: scales of tau (51,) and wrench (6,), and the fitted actuation prior."""
+    """Training-set statistics: L_dyn scales of tau (51,) and wrench (6,), the actuation prior, the GT wrench
+    spread (6,) of the activity weight (None: w_scale), and which actuation prior it is (`ACT_MODES`)."""
 
     tau_scale: torch.Tensor
     w_scale: torch.Tensor
     prior: ActuationPrior
+    w_spread: torch.Tensor | None = None
+    act_mode: ActMode = "marginal"
+
+    def __post_init__(self) -> None:
+        if self.act_mode not in ACT_MODES:
+            raise ValidationError(f"PhysicsStats.act_mode: got {self.act_mode!r}, expected one of {ACT_MODES}")
+
+    @property
+    def activity_scale(self) -> torch.Tensor:
+        return self.w_scale if self.w_spread is None else self.w_spread
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         prior_path = path.with_suffix(".prior.npz")
         self.prior.save(prior_path)
-        arrays = {"tau_scale": self.tau_scale.numpy(), "w_scale": self.w_scale.numpy()}
+        arrays = {"tau_scale": self.tau_scale.numpy(), "w_scale": self.w_scale.numpy(),
+                  "act_mode": np.array(self.act_mode)}
+        if self.w_spread is not None:
+            arrays["w_spread"] = self.w_spread.numpy()
         atomic_write_bytes(path, lambda f: np.savez(f, **arrays))
         return path
 
@@ -114,46 +385,116 @@ class PhysicsStats:
         try:
             with read_npz(path, "physics statistics") as z:
                 tau, w = torch.as_tensor(z["tau_scale"]), torch.as_tensor(z["w_scale"])
+                spread = torch.as_tensor(z["w_spread"]) if "w_spread" in z.files else None
+                mode = str(z["act_mode"]) if "act_mode" in z.files else "marginal"
         except (KeyError, ValueError, OSError) as exc:
             raise FormatError(f"{path}: malformed physics statistics ({exc})") from exc
-        return cls(tau, w, ActuationPrior.load(path.with_suffix(".prior.npz")))
+        return cls(tau, w, ActuationPrior.load(path.with_suffix(".prior.npz")), spread, mode)  # type: ignore[arg-type]
 
 
 def fit_physics_stats(states: list[torch.Tensor], contexts: list[PhysicsContext], contacts: list[torch.Tensor],
-                      prior_config: PriorConfig = PriorConfig()) -> PhysicsStats:
-    """Scales and actuation prior from GT training clips (actuation samples from contact frames only)."""
-    taus, ws, acts = [], [], []
+                      prior_config: PriorConfig = PriorConfig(),
+                      estimates: list[torch.Tensor] | None = None) -> PhysicsStats:
+    """Statistics from GT training clips `states[i]` (T_i, D) with contexts and GT contact (T_i,), and optionally
+    an input estimate `estimates[i]` of each (the lists may repeat a clip, once per estimate draw).
+
+    With estimates ("residual"): tau_scale, w_scale = `robust_scale` of the input errors over all frames; the prior
+    (location 0) is fitted on the actuation residuals a(y) - a(gt) of GT contact frames, both with the GT gates.
+    Without ("marginal"): the scales are the GT spreads (`coordinate_scale`) and the prior is the paper's, fitted
+    on GT actuation in GT contact frames with at least one gated anchor (all frames when fewer than 10)."""
+    if not (len(states) == len(contexts) == len(contacts)) or (estimates is not None and len(estimates) != len(states)):
+        raise ValidationError(f"fit_physics_stats: {len(states)} states, {len(contexts)} contexts, {len(contacts)} "
+                              f"contacts, {None if estimates is None else len(estimates)} estimates must match")
     with torch.no_grad():
-        for x, ctx, c in zip(states, contexts, contacts):
-            out = clip_dynamics(x, ctx)
-            taus.append(out["tau"])
-            ws.append(out["wrench"])
-            acts.append(out["actuation"][c.bool()])
-    tau_scale = coordinate_scale(torch.cat(taus))
-    w_scale = coordinate_scale(torch.cat(ws))
-    samples = torch.cat(acts) if sum(len(a) for a in acts) > 10 else torch.cat(taus)
-    return PhysicsStats(tau_scale, w_scale, fit_prior(samples.numpy(), prior_config))
+        memo: dict[tuple[int, int], dict[str, torch.Tensor]] = {}  # a clip repeated per estimate draw: once
+        gts = []
+        for x, ctx in zip(states, contexts):
+            if (id(x), id(ctx)) not in memo:
+                memo[(id(x), id(ctx))] = clip_dynamics(x, ctx)
+            gts.append(memo[(id(x), id(ctx))])
+        w_spread = coordinate_scale(torch.cat([g["wrench"] for g in gts]))
+        if estimates is None:
+            keep = [c.bool() & (g["gate"].sum(-1) > 0) for g, c in zip(gts, contacts)]
+            samples = torch.cat([g["actuation"][k] for g, k in zip(gts, keep)])
+            if len(samples) <= 10:
+                samples = torch.cat([g["actuation"] for g in gts])
+            tau_scale = coordinate_scale(torch.cat([g["tau"] for g in gts]))
+            return PhysicsStats(tau_scale, w_spread, fit_prior(samples, prior_config), w_spread, "marginal")
+        ests = [clip_dynamics(y, ctx, gate=g["gate"]) for y, ctx, g in zip(estimates, contexts, gts)]
+        tau_scale = robust_scale(torch.cat([e["tau"] - g["tau"] for e, g in zip(ests, gts)]))
+        w_scale = robust_scale(torch.cat([e["wrench"] - g["wrench"] for e, g in zip(ests, gts)]))
+        res = [(e["actuation"] - g["actuation"])[c.bool()] for e, g, c in zip(ests, gts, contacts)]
+        samples = torch.cat(res)
+        if len(samples) <= 10:
+            samples = torch.cat([e["actuation"] - g["actuation"] for e, g in zip(ests, gts)])
+        prior = fit_prior(samples, replace(prior_config, location=0.0))
+    return PhysicsStats(tau_scale, w_scale, prior, w_spread, "residual")
+
+
+# ------------------------------------------------------------------------------------------ the terms
+def _stack_gt(gt_dynamics: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+    return {k: torch.stack([g[k] for g in gt_dynamics]) for k in ("tau", "wrench", "actuation", "gate")}
 
 
 def physics_terms(x_pred: torch.Tensor, x_gt: torch.Tensor, contexts: list[PhysicsContext], contact_gt: torch.Tensor,
                   stats: PhysicsStats, use_dyn: bool = True, use_act: bool = True,
                   gt_dynamics: list[dict[str, torch.Tensor]] | None = None) -> dict[str, torch.Tensor]:
-    """L_dyn and L_act averaged over the batch. x_pred, x_gt (B, T, D); contact_gt (B, T) bool.
-    `gt_dynamics`: `clip_dynamics` of each x_gt[b] computed before (a training window's GT never changes, see
-    `dhoi_bench.core.model.train.make_physics_fn`); None = computed here."""
+    """L_dyn and L_act of a batch (module docstring), means over frames and clips, in one batched pass.
+    x_pred, x_gt (B, T, D); contact_gt (B, T) bool. `gt_dynamics`: `clip_dynamics` of each x_gt[b] computed
+    before (a training window's GT never changes, see `dhoi_bench.core.model.train.make_physics_fn`); None =
+    computed here. Equal to `physics_terms_loop` (the per-clip reference) to rounding."""
+    zero = x_pred.new_zeros((), dtype=torch.float64)
+    if not (use_dyn or use_act):
+        return {"l_dyn": zero, "l_act": zero}
+    if gt_dynamics is not None:
+        gt = _stack_gt(gt_dynamics)
+    else:
+        with torch.no_grad():
+            gt = batch_dynamics(x_gt, contexts)
+    pred = batch_dynamics(x_pred, contexts, gate=gt["gate"], actuation=use_act)
+    out = {"l_dyn": zero, "l_act": zero}
+    if use_dyn:
+        out["l_dyn"] = l_dyn(pred["tau"], gt["tau"], pred["wrench"], gt["wrench"], stats.tau_scale, stats.w_scale,
+                             penalty="charbonnier", balance="groups")
+    if use_act:
+        c = contact_gt.to(torch.float64)
+        mass = torch.tensor([ctx.mass for ctx in contexts], dtype=torch.float64)
+        gravity = torch.stack([ctx.gravity for ctx in contexts])[:, None]  # (B, 1, 3)
+        alpha = activity_weight(gt["wrench"], c, mass, gravity, stats.activity_scale)
+        ref = gt["actuation"] if stats.act_mode == "residual" else None
+        out["l_act"] = l_act(pred["actuation"], stats.prior, c, alpha, reference=ref)
+    return out
+
+
+def physics_terms_loop(x_pred: torch.Tensor, x_gt: torch.Tensor, contexts: list[PhysicsContext],
+                       contact_gt: torch.Tensor, stats: PhysicsStats, use_dyn: bool = True,
+                       use_act: bool = True) -> dict[str, torch.Tensor]:
+    """`physics_terms` by a loop over clips through `clip_dynamics` (the reference of the batched path)."""
     l_d, l_a = [], []
     for b, ctx in enumerate(contexts):
-        pred = clip_dynamics(x_pred[b], ctx)
-        if gt_dynamics is not None:
-            gt = gt_dynamics[b]
-        else:
-            with torch.no_grad():
-                gt = clip_dynamics(x_gt[b], ctx)
+        with torch.no_grad():
+            gt = clip_dynamics(x_gt[b], ctx)
+        pred = clip_dynamics(x_pred[b], ctx, gate=gt["gate"])
         if use_dyn:
-            l_d.append(l_dyn(pred["tau"], gt["tau"], pred["wrench"], gt["wrench"], stats.tau_scale, stats.w_scale))
+            l_d.append(l_dyn(pred["tau"], gt["tau"], pred["wrench"], gt["wrench"], stats.tau_scale, stats.w_scale,
+                             penalty="charbonnier", balance="groups"))
         if use_act:
             c = contact_gt[b].to(torch.float64)
-            alpha = activity_weight(gt["wrench"], c, ctx.mass, ctx.gravity, stats.w_scale)
-            l_a.append(l_act(pred["actuation"], stats.prior, c, alpha))
+            alpha = activity_weight(gt["wrench"], c, ctx.mass, ctx.gravity, stats.activity_scale)
+            ref = gt["actuation"] if stats.act_mode == "residual" else None
+            l_a.append(l_act(pred["actuation"], stats.prior, c, alpha, reference=ref))
     zero = x_pred.new_zeros((), dtype=torch.float64)
     return {"l_dyn": torch.stack(l_d).mean() if l_d else zero, "l_act": torch.stack(l_a).mean() if l_a else zero}
+
+
+def dyn_group_shares(x_pred: torch.Tensor, x_gt: torch.Tensor, contexts: list[PhysicsContext],
+                     stats: PhysicsStats, penalty: str = "charbonnier", balance: str = "groups") -> torch.Tensor:
+    """(4,) share of each `losses.DYN_GROUPS` group in L_dyn of x_pred (B, T, D) against x_gt; sums to 1.
+    penalty="squared", balance="sum" gives the shares of the paper-form loss with the same scales."""
+    with torch.no_grad():
+        p = batch_dynamics(x_pred, contexts, actuation=False)
+        g = batch_dynamics(x_gt, contexts, actuation=False)
+        terms = dyn_group_terms(p["tau"], g["tau"], p["wrench"], g["wrench"], stats.tau_scale, stats.w_scale,
+                                penalty, balance)  # type: ignore[arg-type]
+        per_group = terms.reshape(-1, terms.shape[-1]).mean(0)
+        return per_group / per_group.sum()

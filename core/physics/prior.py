@@ -12,6 +12,10 @@ Student-t fits use EM (iteratively reweighted mean/scale, weights (nu+1)/(nu+z^2
 exact 1-D maximisation of the log-likelihood over log(nu) per DoF (vectorised golden-section search) after each
 EM step (an ECME scheme; each iteration increases the likelihood). Cost per iteration ~ 30 passes over (N, D).
 The NLL is evaluated in torch (differentiable in the actuation) and equals -scipy.stats.<family>.logpdf.
+
+Fixed location (`PriorConfig.location`): mu_d is held at the given value and only the scale (and nu) are fitted,
+the maximum-likelihood fit with scipy's `floc`. The residual actuation prior of `physics_loss` uses location 0:
+a density of actuation errors a_pred - a_gt whose mode is the ground truth.
 """
 from __future__ import annotations
 
@@ -43,6 +47,7 @@ class PriorConfig:
     nu_bounds: search interval of the fitted nu (the upper bound stands for "Gaussian enough").
     max_iter, tol: EM iterations and the relative parameter change that stops them.
     min_sigma: floor on every fitted scale, so constant DoFs do not give an infinite NLL.
+    location: None = fit mu_d; a number = hold every mu_d at it (the MLE with a fixed location, scipy `floc`).
     """
 
     family: Family = "student_t"
@@ -51,6 +56,7 @@ class PriorConfig:
     max_iter: int = 1000
     tol: float = 1e-7
     min_sigma: float = 1e-8
+    location: float | None = None
 
     def __post_init__(self) -> None:
         if self.family not in FAMILIES:
@@ -62,6 +68,8 @@ class PriorConfig:
             raise ValidationError(f"PriorConfig.nu must be > 0, got {self.nu}")
         if self.max_iter < 1 or not self.tol > 0 or not self.min_sigma > 0:
             raise ValidationError(f"PriorConfig: max_iter >= 1, tol > 0, min_sigma > 0 required, got {self}")
+        if self.location is not None and not math.isfinite(self.location):
+            raise ValidationError(f"PriorConfig.location must be finite or None, got {self.location}")
 
 
 @dataclass(frozen=True)
@@ -180,7 +188,8 @@ def _best_nu(x: np.ndarray, mu: np.ndarray, sigma: np.ndarray, bounds: tuple[flo
 
 
 def _fit_t(x: np.ndarray, nu0: float, fit_nu: bool, cfg: PriorConfig) -> tuple[np.ndarray, ...]:
-    mu = np.median(x, axis=0)
+    fixed_mu = cfg.location is not None
+    mu = np.full(x.shape[1], float(cfg.location)) if fixed_mu else np.median(x, axis=0)
     sigma = 1.4826 * np.median(np.abs(x - mu), axis=0)
     sigma = np.where(sigma > cfg.min_sigma, sigma, np.maximum(x.std(0), cfg.min_sigma))
     nu = np.full(mu.shape, float(nu0))
@@ -190,7 +199,7 @@ def _fit_t(x: np.ndarray, nu0: float, fit_nu: bool, cfg: PriorConfig) -> tuple[n
     for _ in range(cfg.max_iter):
         r = x - mu
         u = (nu + 1.0) / (nu + (r / sigma) ** 2)  # E-step weights (N, D)
-        mu_new = (u * x).sum(0) / u.sum(0)
+        mu_new = mu if fixed_mu else (u * x).sum(0) / u.sum(0)
         sigma_new = np.sqrt(np.maximum((u * (x - mu_new) ** 2).mean(0), cfg.min_sigma ** 2))
         nu_new = _best_nu(x_nu, mu_new, sigma_new, cfg.nu_bounds) if fit_nu else nu
         change = max(np.max(np.abs(mu_new - mu) / sigma_new), np.max(np.abs(np.log(sigma_new / sigma))))
@@ -214,10 +223,14 @@ def fit_prior(samples, config: PriorConfig = PriorConfig()) -> ActuationPrior:
         bad = np.argwhere(~np.isfinite(x))[0]
         raise ValidationError(f"actuation samples: non-finite value at (n, d) = {tuple(bad)}; drop those frames")
     fam = config.family
+    loc = None if config.location is None else np.full(x.shape[1], float(config.location))
     if fam == "gaussian":
-        mu, sigma, nu = x.mean(0), x.std(0), None
+        if loc is None:
+            mu, sigma, nu = x.mean(0), x.std(0), None
+        else:
+            mu, sigma, nu = loc, np.sqrt(((x - loc) ** 2).mean(0)), None
     elif fam == "laplace":
-        mu = np.median(x, axis=0)
+        mu = np.median(x, axis=0) if loc is None else loc
         mu, sigma, nu = mu, np.abs(x - mu).mean(0), None
     else:
         nu0 = 1.0 if fam == "cauchy" else config.nu

@@ -1,0 +1,177 @@
+"""Where the physics losses put their optimum, on windows of a tiny generated dataset with simulated estimates.
+
+L_dyn: no group (hand translation, hand rotations, object force, object torque) dominates on the input windows.
+L_act: the ground truth scores better than the input and better than the truth with its contact forces removed.
+Batched terms: equal to the per-clip loop to 1e-10 (values and gradients), for clips with different hands, objects,
+gravity and frame rates. Gradients: float64 gradcheck through the whole batched pipeline on a tiny case.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from dhoi_bench.core.hand.mano import ManoLayer, load_mano
+from dhoi_bench.core.physics.dynamics import HandDynamics
+from dhoi_bench.core.physics.losses import activity_weight, l_act
+from dhoi_bench.core.physics.physics_loss import (batch_dynamics, clip_dynamics, dyn_group_shares, fit_physics_stats,
+                                                  geometric_contact, make_context, physics_terms, physics_terms_loop)
+from dhoi_bench.core.state import trajectory_to_state
+
+WINDOW, STRIDE = 32, 16
+
+
+@pytest.fixture(scope="module")
+def fixture(tmp_path_factory):
+    """Clips (GT state, estimate state, context, contact) and all their 32-frame windows."""
+    from dhoi_bench.cli import main
+    from dhoi_bench.core.data.dexycb import DexYCB
+    from dhoi_bench.core.inputs.estimators import SimulatedEstimator
+    from dhoi_bench.core.world.objects import get_spec
+
+    root = tmp_path_factory.mktemp("optimum_synth")
+    assert main(["data", "synth", "--out", str(root), "--subjects", "1", "--sequences", "3", "--cameras", "1",
+                 "--width", "64", "--height", "48", "--no-render", "--workers", "1"]) == 0
+    data = DexYCB(root, split="s0", subset="all")
+    layers = {s: ManoLayer(load_mano(None, s)) for s in ("right", "left")}
+    est = SimulatedEstimator("dexycb", seed=0)
+    clips = []
+    for i in range(len(data)):
+        clip = data[i]
+        gt = clip.trajectory
+        ctx = make_context(layers[gt.side], gt, clip.object_mesh(), get_spec(clip.object_name).mass_kg)
+        x = trajectory_to_state(gt, as_tensor=True, dtype=torch.float64)
+        y = trajectory_to_state(est.estimate(clip), as_tensor=True, dtype=torch.float64)
+        c = geometric_contact(x, ctx) if gt.contact is None else torch.as_tensor(gt.contact)
+        clips.append({"x": x, "y": y, "ctx": ctx, "contact": c, "traj": gt, "layers": layers})
+    win = {"x": [], "y": [], "contact": [], "ctx": []}
+    for c in clips:
+        for s in range(0, len(c["x"]) - WINDOW + 1, STRIDE):
+            for k in ("x", "y", "contact"):
+                win[k].append(c[k][s:s + WINDOW])
+            win["ctx"].append(c["ctx"])
+    win = {k: (v if k == "ctx" else torch.stack(v)) for k, v in win.items()}
+    stats = fit_physics_stats([c["x"] for c in clips], [c["ctx"] for c in clips], [c["contact"] for c in clips],
+                              estimates=[c["y"] for c in clips])
+    assert stats.act_mode == "residual"
+    assert win["contact"].any() and (~win["contact"]).any()
+    return clips, win, stats
+
+
+def _l_act_of(actuation, gt, win, stats):
+    c = win["contact"].double()
+    mass = torch.tensor([ctx.mass for ctx in win["ctx"]], dtype=torch.float64)
+    gravity = torch.stack([ctx.gravity for ctx in win["ctx"]])[:, None]
+    alpha = activity_weight(gt["wrench"], c, mass, gravity, stats.activity_scale)
+    ref = gt["actuation"] if stats.act_mode == "residual" else None
+    return float(l_act(actuation, stats.prior, c, alpha, reference=ref))
+
+
+def test_l_dyn_groups_share_the_loss_on_input_windows(fixture):
+    _, win, stats = fixture
+    shares = dyn_group_shares(win["y"], win["x"], win["ctx"], stats)
+    print("L_dyn shares on input windows (hand trans, hand rot, obj force, obj torque):", shares.tolist())
+    assert shares.shape == (4,) and float(shares.sum()) == pytest.approx(1.0)
+    assert (shares < 0.6).all(), shares
+    # the trained loss is zero at the truth and positive on the input
+    terms = physics_terms(win["x"], win["x"], win["ctx"], win["contact"], stats)
+    assert terms["l_dyn"].item() == 0.0 and terms["l_act"].item() == pytest.approx(0.0, abs=1e-12)
+    assert physics_terms(win["y"], win["x"], win["ctx"], win["contact"], stats, use_act=False)["l_dyn"] > 0.05
+
+
+def test_l_act_truth_beats_input_and_truth_without_contact_forces(fixture):
+    clips, win, stats = fixture
+    gt = batch_dynamics(win["x"], win["ctx"])
+    assert (gt["gate"].sum(-1)[win["contact"]] > 0).float().mean() > 0.9  # GT gates hold in GT contact frames
+    inp = batch_dynamics(win["y"], win["ctx"], gate=gt["gate"])  # the input's forces through the GT gates
+    truth, inputs, no_contact = (_l_act_of(a, gt, win, stats) for a in (gt["actuation"], inp["actuation"], gt["tau"]))
+    print(f"L_act residual prior: truth {truth:.2f}, input {inputs:.2f}, truth without contact forces {no_contact:.2f}")
+    assert truth < inputs and truth < no_contact
+    assert no_contact > 1.0  # removing the contact forces is clearly penalised, not a rounding effect
+    # the paper's marginal prior (fitted on GT actuation of gated contact frames) still ranks the truth above the
+    # input; it cannot be relied on against the truth without contact forces (see physics_loss's docstring)
+    marginal = fit_physics_stats([c["x"] for c in clips], [c["ctx"] for c in clips], [c["contact"] for c in clips])
+    m_truth, m_input, m_nof = (_l_act_of(a, gt, win, marginal) for a in (gt["actuation"], inp["actuation"], gt["tau"]))
+    print(f"L_act marginal prior: truth {m_truth:.2f}, input {m_input:.2f}, truth without contact forces {m_nof:.2f}")
+    assert m_truth < m_input
+
+
+def test_truth_is_a_stationary_point(fixture):
+    _, win, stats = fixture
+    x = win["x"][:4].clone().requires_grad_(True)
+    out = physics_terms(x, win["x"][:4], win["ctx"][:4], win["contact"][:4], stats)
+    (g,) = torch.autograd.grad(out["l_dyn"] + out["l_act"], x)
+    assert g.abs().max() < 1e-9
+
+
+def _mixed_contexts(clips):
+    """Contexts of the fixture clips plus variants with another hand (left layer, other betas, other gravity) and
+    another frame rate, so the batch mixes every per-clip constant."""
+    c0 = clips[0]
+    traj, layers = c0["traj"], c0["layers"]
+    g2 = torch.tensor([0.0, -9.81, 0.0], dtype=torch.float64)
+    other = HandDynamics.from_mano(layers["left"], torch.as_tensor(traj.betas) + 0.5, gravity=g2)
+    return [c["ctx"] for c in clips] + [replace(c0["ctx"], hand=other, gravity=g2), replace(clips[1]["ctx"], fps=15.0)]
+
+
+def test_batched_terms_equal_the_per_clip_loop(fixture):
+    clips, win, stats = fixture
+    ctxs = _mixed_contexts(clips)
+    idx = [0, 1, 2, 0, 1]  # the clip whose first window each context gets
+    starts = [next(i for i, w in enumerate(win["ctx"]) if w is clips[j]["ctx"]) for j in range(len(clips))]
+    sel = [starts[j] for j in idx]
+    x_gt, y, contact = win["x"][sel], win["y"][sel], win["contact"][sel]
+    gen = torch.Generator().manual_seed(0)
+    for x_pred in (y, x_gt + 0.003 * torch.randn(x_gt.shape, generator=gen, dtype=x_gt.dtype)):
+        d = batch_dynamics(x_pred, ctxs)
+        for b, ctx in enumerate(ctxs):
+            ref = clip_dynamics(x_pred[b], ctx)
+            for k in ref:
+                torch.testing.assert_close(d[k][b], ref[k], rtol=0, atol=1e-10 * (1 + float(ref[k].abs().max())))
+        xb = x_pred.clone().requires_grad_(True)
+        xl = x_pred.clone().requires_grad_(True)
+        batched = physics_terms(xb, x_gt, ctxs, contact, stats)
+        loop = physics_terms_loop(xl, x_gt, ctxs, contact, stats)
+        for k in ("l_dyn", "l_act"):
+            diff, ref = (batched[k] - loop[k]).detach().abs().item(), loop[k].detach().abs().item()
+            assert diff <= 1e-10 * max(1.0, ref), (k, diff)
+        (gb,) = torch.autograd.grad(batched["l_dyn"] + batched["l_act"], xb)
+        (gl,) = torch.autograd.grad(loop["l_dyn"] + loop["l_act"], xl)
+        assert float((gb - gl).abs().max()) <= 1e-10 * max(1.0, float(gl.abs().max()))
+
+
+def test_batched_terms_gradcheck(fixture):
+    clips, win, stats = fixture
+    ctxs = [clips[0]["ctx"], clips[1]["ctx"]]
+    starts = [next(i for i, w in enumerate(win["ctx"]) if w is c) for c in ctxs]
+    T = 8
+    x_gt = win["x"][starts, 8:8 + T].clone()
+    contact = torch.ones(2, T, dtype=torch.bool)
+    gen = torch.Generator().manual_seed(1)
+    base = x_gt + 0.002 * torch.randn(x_gt.shape, generator=gen, dtype=torch.float64)
+    V = torch.randn(6, *x_gt.shape, generator=gen, dtype=torch.float64) * 1e-3  # 6 directions in state space
+    gt = [clip_dynamics(x_gt[b], c) for b, c in enumerate(ctxs)]
+
+    def fn(z):
+        x = base + torch.einsum("k,k...->...", z, V)
+        out = physics_terms(x, x_gt, ctxs, contact, stats, gt_dynamics=gt)
+        return torch.stack([out["l_dyn"], out["l_act"]])
+
+    z = torch.zeros(6, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(fn, (z,), eps=1e-6, atol=1e-5, rtol=1e-4)
+
+
+def test_stats_roundtrip(fixture, tmp_path):
+    from dhoi_bench.core.physics.physics_loss import PhysicsStats
+
+    _, win, stats = fixture
+    path = stats.save(tmp_path / "physics_stats.npz")
+    back = PhysicsStats.load(path)
+    assert back.act_mode == "residual"
+    for k in ("tau_scale", "w_scale", "w_spread"):
+        np.testing.assert_array_equal(getattr(back, k).numpy(), getattr(stats, k).numpy())
+    a = physics_terms(win["y"][:2], win["x"][:2], win["ctx"][:2], win["contact"][:2], stats)
+    b = physics_terms(win["y"][:2], win["x"][:2], win["ctx"][:2], win["contact"][:2], back)
+    assert all(float(a[k]) == float(b[k]) for k in a)
