@@ -14,9 +14,10 @@ import mujoco
 import numpy as np
 
 from dhoi_bench.core.errors import NotAvailableError, ValidationError
-from dhoi_bench.envs.reference_plan import ForearmRest, Plan, closing_direction, make_plan
-from dhoi_bench.envs.scene import N_SUBSTEPS, Scene, SceneConfig, build_scene
+from dhoi_bench.envs.reference_plan import ForearmRest, Plan, closing_direction, make_plan, rest_on_table, stable_faces
+from dhoi_bench.envs.scene import N_SUBSTEPS, Scene, SceneConfig, build_scene, settle_on_table
 import dhoi_bench.retarget.constants as C
+from dhoi_bench.retarget.adroit import Coupling
 from dhoi_bench.retarget.reference import RobotReference
 
 REWARD_TERMS: tuple[str, ...] = ("reward_approach", "reward_contact", "reward_object", "reward_lift", "reward_tips")
@@ -37,10 +38,15 @@ class RelocateConfig:
         goal_low, goal_high: goal box of the object's centre of mass [m].
         lift_cut: cut the human reference once the object has risen this much [m]; goal_step [m per step].
         residual_arm_slide [m], residual_arm_rotation, residual_wrist, residual_finger [rad]: residual bounds.
-        grip_closure: [rad] extra flexion of the finger servo targets after the pre-grasp frame (ramped over
-            `grip_ramp` steps) along the direction that closes the fingertips on the object: a kinematic
-            reference sits at the geometric contact, where position servos press with zero force.
+        grip_closure: [rad] extra flexion of the finger servo targets along the direction that closes the
+            fingertips on the object (distal joints by the coupling ratio), ramped over the reference's staged
+            closure (`RobotReference.closure_start` to `grasp_step`), or, for a reference without one, over
+            `grip_ramp` steps after the pre-grasp frame: a kinematic reference sits at the geometric contact,
+            where position servos press with zero force.
         palm_press: [m] arm targets moved along the palm normal after the pre-grasp frame.
+        arm_feedforward, finger_feedforward: velocity feed-forward of the reference servo targets, as a fraction
+            of the servo's steady-state lag: target = q_ref + f (kv + damping) / kp dq_ref/dt (central
+            difference of the plan); without it the simulated hand trails the plan by 2-5 cm whenever it moves.
     """
 
     action_mode: Literal["residual", "absolute"] = "residual"
@@ -61,6 +67,8 @@ class RelocateConfig:
     grip_closure: float = 0.5
     grip_ramp: int = 6
     palm_press: float = 0.0
+    arm_feedforward: float = 1.0
+    finger_feedforward: float = 0.0
 
     def __post_init__(self) -> None:
         if self.action_mode not in ("residual", "absolute"):
@@ -105,7 +113,11 @@ class RelocateEnv(gym.Env):
     y ~ U(-3.75, 3.75) cm. A goal g ~ U((-0.3, -0.15, 0.15), (0.1, 0.15, 0.25)) m is drawn for the object's
     centre of mass. The human reference is cut at the first frame where the object has risen 10 cm and
     completed by a straight line of hand and object to the goal in 2 cm steps (L frames). The hand starts at
-    the reference's frame 0 at rest, the object at its start pose.
+    the reference's frame 0 at rest. The object starts at rest, settled upright on the table: the reference's
+    frame-0 object (tilted, floating or sunken when it comes from an estimate) is put on the stable face of its
+    convex hull nearest that pose and settled by physics once per env, and the reference's object poses all
+    get the same object-frame correction (`object_pose`), so reference and object agree at step 0; the
+    randomisation then moves that reference, hand and object together.
 
     **Episode.** H = L + hold_steps control steps (`episode_steps` fixes H, e.g. 60). Step t (1..H) compares
     the state to reference frame j = min(t, L - 1). `truncated` at t = H. In training mode `terminated` when
@@ -114,10 +126,11 @@ class RelocateEnv(gym.Env):
     terminates.
 
     **Action** (30,) in [-1, 1], `ADROIT_JOINTS` order. `absolute`: ctrl = lo + (a + 1)(hi - lo)/2 (joint
-    ranges). `residual`: ctrl = clip(q_ref[t+1] + c[t+1] + a * b) with b = 2 cm (arm slides), 0.1 rad (arm
-    rotations), 0.1 rad (wrist), 0.15 rad (fingers), and c the grip closure (`RelocateConfig.grip_closure`
-    along the fingertip-closing direction after the pre-grasp frame, ramped). `info["action_mode"]` and
-    `spec.kwargs` record the mode.
+    ranges). `residual`: ctrl = clip(q_ref[t+1] + f[t+1] + c[t+1] + a * b) with b = 2 cm (arm slides), 0.1 rad
+    (arm rotations), 0.1 rad (wrist), 0.15 rad (fingers), f the velocity feed-forward of the arm and wrist
+    ((kv + damping) / kp times the plan's joint velocity, `arm_feedforward`), and c the grip closure
+    (`RelocateConfig.grip_closure` along the fingertip-closing direction, ramped over the reference's staged
+    closure). `info["action_mode"]` and `spec.kwargs` record the mode.
 
     **Reward** (per step; every term is in `info`, reward == their sum). e = mean distance of palm (S_grasp)
     and the 5 fingertips to the reference keypoints; d = ||com - com_ref||, theta = rotation error.
@@ -148,7 +161,9 @@ class RelocateEnv(gym.Env):
 
     **Info** at every step: the reward terms, `phase`, `touching`, `object_to_goal` [m], `success@10`,
     `success@5`, `success@3` (object com within 10/5/3 cm of the goal; the episode's final step is the one
-    to score), `is_success` (= success@10), `action_mode`, `goal`.
+    to score), `is_success` (= success@10), `action_mode`, `goal`. At reset: `action_mode`, `goal`,
+    `reference_length` (L), `episode_steps` (H), `plan_clipped` (how many (frame, joint) entries of the placed
+    reference lay outside the joint ranges and were clipped; 0 for every built-in reference).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 40}
@@ -175,13 +190,21 @@ class RelocateEnv(gym.Env):
         self._act_ids = np.array([m.actuator(f"A_{n}").id for n in C.ADROIT_JOINTS])
         self._lo, self._hi = ranges[:, 0], ranges[:, 1]
         self._bounds = config.residual_bounds()
-        self._obj_set = frozenset(int(g) for g in self.scene.object_geom_ids)
-        self._hand_set = frozenset(int(g) for g in self.scene.hand_geom_ids)
-        self._tip_list = [int(g) for g in self.scene.tip_geom_ids]
+        self._dt = float(m.opt.timestep * N_SUBSTEPS)
+        dofs = np.array([m.jnt_dofadr[m.joint(n).id] for n in C.ADROIT_JOINTS])
+        lag = (-m.actuator_biasprm[self._act_ids, 2] + m.dof_damping[dofs]) / m.actuator_gainprm[self._act_ids, 0]  # [s]
+        scale = np.array([config.arm_feedforward if n in C.ARM_JOINTS + C.WRIST_JOINTS else config.finger_feedforward
+                          for n in C.ADROIT_JOINTS])
+        self._lead = scale * lag
+        self._is_obj, self._is_hand, self._is_tip = (np.zeros(m.ngeom, dtype=bool) for _ in range(3))
+        self._is_obj[self.scene.object_geom_ids] = True
+        self._is_hand[self.scene.hand_geom_ids] = True
+        self._is_tip[self.scene.tip_geom_ids] = True
         fid = m.body("forearm").id
         d0 = mujoco.MjData(m)
         mujoco.mj_kinematics(m, d0)
         self._rest = ForearmRest(p0=d0.xpos[fid].copy(), R0=d0.xmat[fid].reshape(3, 3).copy())
+        self.object_pose = self._settled_object_reference()
         self._closing, self._press_dir = self._grip_directions()
         self.action_space = gym.spaces.Box(-1.0, 1.0, (C.N_JOINTS,), np.float32)
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32)
@@ -189,10 +212,25 @@ class RelocateEnv(gym.Env):
         self._t, self._H = 0, 1
 
     # --------------------------------------------------------------------------------------------- helpers
+    def _settled_object_reference(self) -> np.ndarray:
+        """(T, 4, 4) the reference's object poses moved so that frame 0 is the object settled upright on the table.
+
+        Frame 0 goes to rest on the stable face nearest its pose (`reference_plan.rest_on_table`) and is settled
+        by physics (`scene.settle_on_table`); every frame gets the same object-frame correction
+        T'[t] = T[t] T[0]^-1 T'[0], so the object's motion relative to its start (and hence to the hand) is kept.
+        A ground-truth reference, already resting, moves by under a millimetre.
+        """
+        sc, pose = self.scene, self.reference.object_pose
+        verts = sc.object_collision_vertices
+        start = rest_on_table(pose[0], stable_faces(verts, sc.object_com), verts, sc.object_com)
+        start = settle_on_table(sc, start)
+        return pose @ (np.linalg.inv(pose[0]) @ start)
+
     def _grip_directions(self) -> tuple[np.ndarray, np.ndarray]:
-        """Closing signs (J,) at the first contact frame, and the palm normal (world) there."""
+        """Closing signs (J,) at the grasp frame (the first contact frame without a staged closure), and the palm
+        normal (world) there."""
         ref, m = self.reference, self.model
-        g = min(ref.pregrasp_step + 1, ref.num_frames - 1)
+        g = ref.grasp_step if ref.grasp_step is not None else min(ref.pregrasp_step + 1, ref.num_frames - 1)
         d = mujoco.MjData(m)
         d.qpos[: C.N_JOINTS] = ref.robot_qpos[g]
         mujoco.mj_kinematics(m, d)
@@ -201,8 +239,10 @@ class RelocateEnv(gym.Env):
         jac = np.zeros((len(tips), 3, m.nv))
         for k, sid in enumerate(tips):
             mujoco.mj_jacSite(m, d, jac[k], None, int(sid))
-        centre = ref.object_pose[g, :3, 3] + ref.object_pose[g, :3, :3] @ self.scene.object_com
+        centre = self.object_pose[g, :3, 3] + self.object_pose[g, :3, :3] @ self.scene.object_com
         closing = closing_direction(jac[:, :, : C.N_JOINTS], d.site_xpos[tips], centre)
+        cp = Coupling.from_model(m)
+        closing[cp.j0] = cp.ratio * closing[cp.j1]  # closed servo targets stay on the coupling tendons
         palm = d.xpos[m.body(C.PALM_BODY).id]
         grasp = d.site_xpos[m.site(C.PALM_SITE).id]
         n = grasp - palm
@@ -212,7 +252,11 @@ class RelocateEnv(gym.Env):
         """(J,) reference servo targets at plan frame j (with grip closure and palm press)."""
         plan, cfg = self.plan, self.config
         q = plan.qpos[min(j, plan.length - 1)].copy()
-        w = float(np.clip((j - plan.pregrasp) / max(cfg.grip_ramp, 1), 0.0, 1.0))
+        if self._lead.any():  # velocity feed-forward: a servo at steady velocity v trails by (kv + damping) v / kp
+            L = plan.length
+            v = (plan.qpos[min(j + 1, L - 1)] - plan.qpos[min(max(j - 1, 0), L - 1)]) / (2.0 * self._dt)
+            q += self._lead * v
+        w = float(np.clip((j - self._ramp[0]) / max(self._ramp[1] - self._ramp[0], 1), 0.0, 1.0))
         if w > 0:
             q += w * cfg.grip_closure * self._closing
             if cfg.palm_press:
@@ -221,21 +265,16 @@ class RelocateEnv(gym.Env):
 
     def _contacts(self) -> tuple[bool, int, bool]:
         """(hand touches object, number of fingertips touching it, object touches the table)."""
-        touching, tips, table = False, set(), False
-        tid = self.scene.table_geom_id
-        for c in self.data.contact[: self.data.ncon]:
-            g1, g2 = int(c.geom1), int(c.geom2)
-            o1, o2 = g1 in self._obj_set, g2 in self._obj_set
-            if o1 == o2:
-                continue
-            other = g2 if o1 else g1
-            if other in self._hand_set:
-                touching = True
-                if other in self._tip_list:
-                    tips.add(other)
-            elif other == tid:
-                table = True
-        return touching, len(tips), table
+        n = self.data.ncon
+        if n == 0:
+            return False, 0, False
+        g = self.data.contact.geom[:n]  # (n, 2) geom ids of each contact
+        o = self._is_obj[g]
+        pair = o[:, 0] != o[:, 1]  # exactly one side is the object
+        other = np.where(o[:, 0], g[:, 1], g[:, 0])[pair]
+        hand = other[self._is_hand[other]]
+        tips = np.unique(hand[self._is_tip[hand]])
+        return bool(hand.size), int(tips.size), bool(np.any(other == self.scene.table_geom_id))
 
     def _object_state(self) -> tuple[np.ndarray, np.ndarray]:
         bid = self.scene.object_body_id
@@ -265,13 +304,20 @@ class RelocateEnv(gym.Env):
         super().reset(seed=seed)
         cfg, ref, rng = self.config, self.reference, self.np_random
         yaw = float(rng.uniform(-cfg.yaw_range, cfg.yaw_range))
-        start = ref.object_pose[0, :3, 3]
+        start = self.object_pose[0, :3, 3]
         shift = np.array([cfg.object_start_x - start[0], rng.uniform(-cfg.y_range, cfg.y_range) - start[1], 0.0])
         goal = rng.uniform(cfg.goal_low, cfg.goal_high)
         self._R_yaw = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
-        self.plan = make_plan(ref.robot_qpos, ref.robot_keypoints, ref.object_pose, ref.pregrasp_step,
-                              self.scene.object_com, self._rest, yaw, shift, goal, cfg.lift_cut, cfg.goal_step)
-        self.plan = Plan(**{**self.plan.__dict__, "qpos": np.clip(self.plan.qpos, self._lo, self._hi)})
+        self.plan = make_plan(ref.robot_qpos, ref.robot_keypoints, self.object_pose, ref.pregrasp_step,
+                              self.scene.object_com, self._rest, yaw, shift, goal, cfg.lift_cut, cfg.goal_step,
+                              np.stack([self._lo[3:6], self._hi[3:6]], axis=1))
+        clipped = np.clip(self.plan.qpos, self._lo, self._hi)
+        n_clipped = int(np.count_nonzero(np.abs(clipped - self.plan.qpos) > 1e-9))
+        self.plan = Plan(**{**self.plan.__dict__, "qpos": clipped})
+        if ref.closure_start is not None:  # the grip closes with the staged closure of the fingers
+            self._ramp = (min(ref.closure_start, self.plan.cut), min(ref.grasp_step, self.plan.cut))
+        else:
+            self._ramp = (self.plan.pregrasp, self.plan.pregrasp + cfg.grip_ramp)
         self._H = cfg.episode_steps if cfg.episode_steps is not None else self.plan.length + cfg.hold_steps
         self._t = 0
         m, d = self.model, self.data
@@ -287,7 +333,7 @@ class RelocateEnv(gym.Env):
         mujoco.mj_forward(m, d)
         self._z0 = self._object_state()[0][2]
         return self._obs(), {"action_mode": cfg.action_mode, "goal": goal.copy(), "reference_length": self.plan.length,
-                             "episode_steps": self._H}
+                             "episode_steps": self._H, "plan_clipped": n_clipped}
 
     def step(self, action: np.ndarray):
         if self.plan is None:

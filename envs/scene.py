@@ -19,7 +19,8 @@ wrist kp 10, kv 0.5; fingers kp 2, kv 0.05 (stock passive joint damping stays on
 The object: visual mesh (group 1, no collision), collision from a CoACD convex decomposition (group 3, each part
 at most `CoacdConfig.max_ch_vertex` vertices; cached on disk, convex-hull fallback), mass from the catalog with
 the inertia of the watertight visual mesh at uniform density, a free joint. The goal marker is a mocap body
-with a sphere that does not collide (contype = conaffinity = 0).
+with a sphere that does not collide (contype = conaffinity = 0). `settle_on_table` lets the object alone come
+to rest on the table (the env's start pose).
 
 Glossary: P convex parts, V vertices, F faces.
 """
@@ -189,6 +190,7 @@ class Scene:
         table_geom_id, object_body_id, goal_mocap_id, object_qpos_adr, object_qvel_adr.
         keypoint_site_ids: (6,) `ROBOT_KEYPOINT_SITES` (S_grasp, then the tips T, I, M, R, L).
         object_com: (3,) centre of mass in the object (mesh) frame [m].
+        object_collision_vertices: (V, 3) vertices of the object's collision parts, object frame [m].
     """
 
     model: mujoco.MjModel
@@ -205,6 +207,7 @@ class Scene:
     object_qvel_adr: int
     keypoint_site_ids: np.ndarray
     object_com: np.ndarray
+    object_collision_vertices: np.ndarray
 
 
 def _configure_hand(spec: mujoco.MjSpec, gains: ServoGains) -> None:
@@ -313,4 +316,33 @@ def build_scene(
         table_geom_id=gid(TABLE_GEOM), object_body_id=obj_id, goal_mocap_id=int(model.body(GOAL_BODY).mocapid[0]),
         object_qpos_adr=int(jnt.qposadr[0]), object_qvel_adr=int(jnt.dofadr[0]),
         keypoint_site_ids=site_ids(model, C.ROBOT_KEYPOINT_SITES), object_com=np.asarray(props.com, dtype=np.float64),
+        object_collision_vertices=np.concatenate([np.asarray(v, dtype=np.float64) for v, _ in parts]),
     )
+
+
+def settle_on_table(scene: Scene, T_world_obj: np.ndarray, seconds: float = 0.5) -> np.ndarray:
+    """(4, 4) where the object comes to rest when released at `T_world_obj` on the table, the hand out of play.
+
+    The object alone is simulated for `seconds` from rest (hand collisions switched off for the run and restored;
+    the hand does not move). Start from `reference_plan.rest_on_table` so that it only settles into its contacts.
+    """
+    m = scene.model
+    d = mujoco.MjData(m)
+    hand = scene.hand_geom_ids
+    saved = (m.geom_contype[hand].copy(), m.geom_conaffinity[hand].copy())
+    a = scene.object_qpos_adr
+    d.qpos[a: a + 3] = T_world_obj[:3, 3]
+    quat = np.empty(4)
+    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(T_world_obj[:3, :3]).ravel())
+    d.qpos[a + 3: a + 7] = quat
+    try:
+        m.geom_contype[hand] = 0
+        m.geom_conaffinity[hand] = 0
+        mujoco.mj_step(m, d, nstep=max(int(round(seconds / m.opt.timestep)), 1))
+    finally:
+        m.geom_contype[hand], m.geom_conaffinity[hand] = saved
+    mat = np.empty(9)
+    mujoco.mju_quat2Mat(mat, d.qpos[a + 3: a + 7] / np.linalg.norm(d.qpos[a + 3: a + 7]))
+    out = np.eye(4)
+    out[:3, :3], out[:3, 3] = mat.reshape(3, 3), d.qpos[a: a + 3]
+    return out

@@ -17,7 +17,8 @@ Reference sources (`make_task(name, source=...)`):
 - None (default): a held-out clip of the task's object from the synthetic DexYCB-like generator
   (`dhoi_bench.core.world.synth.make_sequence`, default `SynthConfig`, the first s0 *test*-split sequence -
   subject >= 2, index % 5 == 4 - that the split assignment gives this object; if none does, the first test-split
-  slot with the object forced), world frame -> `HOITrajectory` -> `retarget_hoi_trajectory`. Cached on disk at
+  slot with the object forced), world frame -> `HOITrajectory` -> `retarget_hoi_trajectory` (contacts labelled on
+  the object's convex decomposition, the scene's collision geometry). Cached on disk at
   `<cache_dir>/references/<task>-<hash>.npz` (hash of the synth config, the slot and the retarget config).
 - a directory: a trajectory source (`<clip_id>.npz` HOITrajectory files + `source.json`); the first clip of the
   task's object (or `clip_id=`) is retargeted (cached by file content hash).
@@ -101,6 +102,14 @@ def _save_atomic(ref: RobotReference, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def _collision_parts(mesh, object_name: str, cache_dir: str | Path | None) -> list:
+    """The object's convex decomposition as the default scene builds it (`scene.convex_decomposition`, cached):
+    the retargeting labels contacts on the geometry the simulator collides with."""
+    from dhoi_bench.envs.scene import CoacdConfig, convex_decomposition
+
+    return convex_decomposition(mesh, object_name, CoacdConfig(), cache_dir)
+
+
 def synth_reference(task: str, cache_dir: str | Path | None = None, config: RetargetConfig = RetargetConfig()) -> RobotReference:
     """The default (held-out synthetic) reference of `task`, built once and cached on disk."""
     from dhoi_bench.core.world.synth import SynthConfig, make_camera_rig, make_sequence
@@ -125,7 +134,9 @@ def synth_reference(task: str, cache_dir: str | Path | None = None, config: Reta
 
     cams = make_camera_rig(cfg, np.random.default_rng([cfg.seed, 7]))
     seq = make_sequence(cfg, layer_for, subject, index, object_name, cams)
-    ref = retarget_hoi_trajectory(_to_hoi(seq), load_object(object_name), config, source="synth-test")
+    mesh = load_object(object_name)
+    ref = retarget_hoi_trajectory(_to_hoi(seq), mesh, config, source="synth-test",
+                                  collision_parts=_collision_parts(mesh, object_name, cache_dir))
     _save_atomic(ref, path)
     return ref
 
@@ -182,7 +193,9 @@ def load_reference(
             cpath = _cache_root(cache_dir) / "references" / f"{task}-src-{key}.npz"
             if cpath.is_file():
                 return RobotReference.load(cpath)
-            ref = retarget_hoi_trajectory(traj, load_object(object_name), config, source=f"{src.name}:{src.method}")
+            mesh = load_object(object_name)
+            ref = retarget_hoi_trajectory(traj, mesh, config, source=f"{src.name}:{src.method}",
+                                          collision_parts=_collision_parts(mesh, object_name, cache_dir))
             _save_atomic(ref, cpath)
             return ref
         raise ValidationError(f"trajectory source {path} ({src.name}) has no clip of {object_name} for task {task!r}")

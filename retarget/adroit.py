@@ -55,6 +55,12 @@ def _strip_to_hand(spec: mujoco.MjSpec) -> None:
             spec.delete(site)
 
 
+def _widen_arm(spec: mujoco.MjSpec) -> None:
+    """Set the floating base's ranges to `constants.ARM_RANGES` (the stock ones are too narrow for side grasps)."""
+    for name, (lo, hi) in C.ARM_RANGES.items():
+        spec.joint(name).range = [lo, hi]
+
+
 def _add_keypoint_sites(spec: mujoco.MjSpec) -> None:
     """Add the palm-fixed little-MCP rest site and the 21 `KP_kk` sites (invisible, group 5)."""
     model = spec.compile()
@@ -77,10 +83,12 @@ def _add_keypoint_sites(spec: mujoco.MjSpec) -> None:
 
 @functools.lru_cache(maxsize=1)
 def hand_mjcf() -> str:
-    """Flattened MJCF (absolute mesh paths) of the Adroit hand alone, with the KP_kk keypoint sites."""
+    """Flattened MJCF (absolute mesh paths) of the Adroit hand alone, with the KP_kk keypoint sites and the
+    floating base's ranges widened to `constants.ARM_RANGES`: the one robot model of the IK and the scene."""
     asset_dir = adroit_asset_dir()
     spec = mujoco.MjSpec.from_file(str(asset_dir / RELOCATE_XML))
     _strip_to_hand(spec)
+    _widen_arm(spec)
     spec.meshdir = str(asset_dir / spec.meshdir)
     spec.texturedir = str(asset_dir / spec.texturedir)
     spec.modelname = "adroit_hand"
@@ -112,8 +120,60 @@ def joint_ranges(model: mujoco.MjModel) -> np.ndarray:
 
 
 def mid_range_qpos(model: mujoco.MjModel) -> np.ndarray:
-    """(J,) the middle of every joint range (the IK start for the first frame; q = 0 sits on finger limits)."""
-    return joint_ranges(model).mean(axis=1)
+    """(J,) the middle of every joint range with the coupling tendons exact (the IK start for the first frame;
+    q = 0 sits on finger limits)."""
+    r = joint_ranges(model)
+    return Coupling.from_model(model).project(r.mean(axis=1), r)
+
+
+@dataclass(frozen=True)
+class Coupling:
+    """The J0/J1 coupling tendons of the fingers (`constants.COUPLING_TENDONS`), read from the model.
+
+    Attributes:
+        j0, j1: (4,) qpos indices of each finger's distal (J0) and middle (J1) joint.
+        ratio: (4,) J0 = ratio J1 when the tendon is exact (-coef1 / coef0 = 1.142).
+        slack: (4,) half-width of the tendon's range in J0 units [rad] (0.001 / coef0 = 0.14).
+    """
+
+    j0: np.ndarray
+    j1: np.ndarray
+    ratio: np.ndarray
+    slack: np.ndarray
+
+    @staticmethod
+    def from_model(model: mujoco.MjModel) -> "Coupling":
+        j0, j1, ratio, slack = [], [], [], []
+        for name in C.COUPLING_TENDONS:
+            tid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_TENDON, name)
+            if tid < 0:
+                raise ValidationError(f"Adroit model has no coupling tendon {name!r}; the gymnasium-robotics assets changed")
+            adr, num = int(model.tendon_adr[tid]), int(model.tendon_num[tid])
+            joints = [int(model.wrap_objid[adr + k]) for k in range(num)]
+            coefs = [float(model.wrap_prm[adr + k]) for k in range(num)]
+            names = [model.joint(j).name for j in joints]
+            if num != 2 or not (names[0].endswith("J0") and names[1].endswith("J1")):
+                raise ValidationError(f"coupling tendon {name!r} couples {names}, expected (xxJ0, xxJ1)")
+            j0.append(int(model.jnt_qposadr[joints[0]]))
+            j1.append(int(model.jnt_qposadr[joints[1]]))
+            ratio.append(-coefs[1] / coefs[0])
+            slack.append(float(model.tendon_range[tid, 1]) / abs(coefs[0]))
+        return Coupling(np.array(j0), np.array(j1), np.array(ratio), np.array(slack))
+
+    def violation(self, qpos: np.ndarray) -> np.ndarray:
+        """(..., 4) J0 - ratio J1 [rad] of (..., J) joint positions (0 = exactly coupled)."""
+        q = np.asarray(qpos, dtype=np.float64)
+        return q[..., self.j0] - self.ratio * q[..., self.j1]
+
+    def project(self, qpos: np.ndarray, ranges: np.ndarray) -> np.ndarray:
+        """(..., J) the nearest coupled joints (J0 = ratio J1, within both ranges): J1 is limited so that ratio J1
+        stays in J0's range, then J0 is set from it. `ranges`: (J, 2)."""
+        q = np.array(qpos, dtype=np.float64, copy=True)
+        lo = np.maximum(ranges[self.j1, 0], ranges[self.j0, 0] / self.ratio)
+        hi = np.minimum(ranges[self.j1, 1], ranges[self.j0, 1] / self.ratio)
+        q[..., self.j1] = np.clip(q[..., self.j1], lo, hi)
+        q[..., self.j0] = self.ratio * q[..., self.j1]
+        return q
 
 
 def site_ids(model: mujoco.MjModel, names: Sequence[str]) -> np.ndarray:
@@ -173,6 +233,11 @@ class HandObjectModel:
     mocap_id: int
 
 
+# Collision margin of the object geoms in the kinematic hand+object model: MuJoCo reports a pair only within the
+# sum of the two margins, so this bounds the `RetargetConfig.contact_distance` the labelling can honour (|d| < 5 cm).
+OBJECT_CONTACT_MARGIN = 0.05
+
+
 def hand_object_model(parts: Sequence[tuple[np.ndarray, np.ndarray]]) -> HandObjectModel:
     """Hand model plus a mocap object made of mesh parts (each collides through its convex hull).
 
@@ -198,7 +263,7 @@ def hand_object_model(parts: Sequence[tuple[np.ndarray, np.ndarray]]) -> HandObj
         spec.add_mesh(name=name, uservert=verts.ravel().tolist(), userface=faces.ravel().tolist(), scale=[1.0, 1.0, 1.0])
         body.add_geom(
             name=f"object_geom_{i}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name,
-            contype=1, conaffinity=1, margin=0.0, group=2,
+            contype=1, conaffinity=1, margin=OBJECT_CONTACT_MARGIN, group=2,
         )
     model = spec.compile()
     check_joint_order(model)

@@ -10,6 +10,21 @@ from __future__ import annotations
 
 #: The 6 arm joints (slides then hinges) of the floating forearm.
 ARM_JOINTS: tuple[str, ...] = ("ARTx", "ARTy", "ARTz", "ARRx", "ARRy", "ARRz")
+#: Ranges of the floating base [m, rad], replacing the stock DAPG ranges (ARTx +-0.25, ARTy 0..0.2, ARTz -0.3..0.5,
+#: ARRx/y/z +-0.75) in the one hand model that both the IK and the simulated scene compile (`adroit.hand_mjcf`).
+#: Wider than ViViDex's (ARTy +-0.2, ARRx/y +-1.75, ARRz +-2.5) because side grasps need it: with the stock
+#: ranges the built-in sugar box, mustard, cracker box and clamp references sit on ARTx +0.25 / ARRz +0.75 in
+#: every frame, and the start randomisation (+-15 deg yaw, +-3.75 cm) and the line to the goal ask for more;
+#: the slides span the goal box (x -0.3..0.1, y +-0.15, z 0.15..0.25 m) from any built-in grasp, the rotations
+#: any approach direction.
+ARM_RANGES: dict[str, tuple[float, float]] = {
+    "ARTx": (-0.6, 0.6), "ARTy": (-0.5, 0.5), "ARTz": (-0.3, 0.9),
+    "ARRx": (-1.75, 1.75), "ARRy": (-1.75, 1.75), "ARRz": (-3.14159, 3.14159),
+}
+#: The fixed tendons that couple each finger's distal joint J0 to its middle joint J1 (FF, MF, RF, LF): in the
+#: MJCF `coef0 * J0 + coef1 * J1` is held within +-0.001 (coef0 = 0.00705, coef1 = -0.00805), i.e.
+#: J0 = 1.142 J1 within +-0.14 rad.
+COUPLING_TENDONS: tuple[str, ...] = ("T_FFJ1c", "T_MFJ1c", "T_RFJ1c", "T_LFJ1c")
 #: The 2 wrist joints.
 WRIST_JOINTS: tuple[str, ...] = ("WRJ1", "WRJ0")
 #: The 22 finger joints: FF/MF/RF 4 each, LF 5, TH 5.

@@ -8,6 +8,10 @@ steps are bounded by a `VelocityLimit`: each iteration integrates over dt_iter =
 the change between consecutive frames is at most v_max / fps per joint. The first frame starts at mid-range
 (q = 0 sits on finger limits) and runs `first_frame_iters` unconstrained-in-velocity iterations.
 
+The fingers' J0/J1 coupling tendons (`adroit.Coupling`: J0 = 1.142 J1) are a hard linear constraint of every
+QP (`CouplingLimit`, a mink `Limit`: |J0 - ratio J1| <= `IKConfig.coupling_tolerance` after each step), so a
+retargeted finger posture is one the simulated tendons and servos can hold; the start is coupled exactly.
+
 Glossary: T frames, J = 30 joints, P position targets.
 """
 from __future__ import annotations
@@ -21,7 +25,7 @@ import numpy as np
 
 from dhoi_bench.core.errors import NotAvailableError, ShapeError, ValidationError
 import dhoi_bench.retarget.constants as C
-from dhoi_bench.retarget.adroit import check_joint_order, mid_range_qpos
+from dhoi_bench.retarget.adroit import Coupling, check_joint_order, mid_range_qpos
 from dhoi_bench.retarget.mapping import IKTargets
 
 
@@ -38,6 +42,8 @@ class IKConfig:
         max_slide_velocity: arm slides [m/s]; max_arm_rot_velocity: arm hinges [rad/s];
         max_wrist_velocity, max_finger_velocity: [rad/s].
         use_velocity_limit: bound consecutive-frame changes (False = only joint limits).
+        coupling_tolerance: [rad] the largest |J0 - 1.142 J1| an IK step may leave (`CouplingLimit`); None = the
+            coupling tendons are ignored (the IK before issue 12).
     """
 
     solver: str = "daqp"
@@ -50,8 +56,11 @@ class IKConfig:
     max_wrist_velocity: float = 10.0
     max_finger_velocity: float = 15.0
     use_velocity_limit: bool = True
+    coupling_tolerance: float | None = 0.01
 
     def __post_init__(self) -> None:
+        if self.coupling_tolerance is not None and not (np.isfinite(self.coupling_tolerance) and self.coupling_tolerance >= 0):
+            raise ValidationError(f"IKConfig.coupling_tolerance: got {self.coupling_tolerance}, expected None or >= 0")
         if self.iters_per_frame < 1 or self.first_frame_iters < 1:
             raise ValidationError(
                 f"IKConfig: iters_per_frame={self.iters_per_frame}, first_frame_iters={self.first_frame_iters}; both must be >= 1"
@@ -74,6 +83,25 @@ class IKConfig:
         """(J,) the largest allowed change between consecutive frames [m or rad]."""
         lim = self.velocity_limits()
         return np.array([lim[n] for n in C.ADROIT_JOINTS]) / fps
+
+
+class CouplingLimit(mink.Limit):
+    """The J0/J1 coupling tendons as QP inequalities on the step dq: |c(q) + a . dq| <= tol per finger, with
+    c(q) = J0 - ratio J1 (`adroit.Coupling.violation`) and a its (constant) gradient."""
+
+    def __init__(self, model: mujoco.MjModel, tolerance: float) -> None:
+        self.coupling = Coupling.from_model(model)
+        self.tolerance = float(tolerance)
+        a = np.zeros((len(self.coupling.j0), model.nv))
+        for k, (j0, j1, r) in enumerate(zip(self.coupling.j0, self.coupling.j1, self.coupling.ratio)):
+            a[k, model.jnt_dofadr[list(model.jnt_qposadr).index(j0)]] = 1.0
+            a[k, model.jnt_dofadr[list(model.jnt_qposadr).index(j1)]] = -r
+        self._G = np.vstack([a, -a])
+
+    def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> mink.Constraint:
+        del dt  # a position constraint
+        c = self.coupling.violation(configuration.q)
+        return mink.Constraint(G=self._G, h=np.concatenate([self.tolerance - c, self.tolerance + c]))
 
 
 def _check_targets(targets: IKTargets) -> int:
@@ -132,8 +160,12 @@ def solve_ik(
     if config.posture_cost > 0:
         tasks.append(posture)
     joint_limit = mink.ConfigurationLimit(model)
-    limits_first = [joint_limit]
-    limits = [joint_limit]
+    limits_first: list[mink.Limit] = [joint_limit]
+    limits: list[mink.Limit] = [joint_limit]
+    if config.coupling_tolerance is not None:
+        coupling = CouplingLimit(model, config.coupling_tolerance)
+        limits_first.append(coupling)
+        limits.append(coupling)
     if config.use_velocity_limit:
         limits.append(mink.VelocityLimit(model, config.velocity_limits()))
     dt_iter = 1.0 / (fps * config.iters_per_frame)

@@ -6,9 +6,12 @@ Three steps, each a pure function on arrays:
    clip's frame (camera or world) into the table frame of the relocate tasks:
    - z up = -gravity (the gravity vector is given in the clip's frame; camera clips with `T_world_cam` are
      first taken to the world frame and gravity with them);
-   - yaw (`yaw_mode="approach"`): the horizontal direction from the object to the wrist at the first frame
-     becomes -y, the side the Adroit forearm comes from (it is mounted at y = -0.7 m pointing +y);
-     `yaw_mode="keep"` keeps the clip's own heading;
+   - yaw (`yaw_mode="forearm"`, the default): the horizontal direction of the human forearm (middle MCP ->
+     wrist) at the grasp - the frame whose palm centre is nearest the object's centre - becomes -y, the side the
+     Adroit forearm comes from (it is mounted at y = -0.7 m pointing +y), so the robot's forearm lines up with
+     the human's where it matters (a side grasp of a box otherwise needs the forearm yawed 75-80 degrees);
+     `yaw_mode="approach"`: the horizontal direction from the object to the wrist at the first frame becomes
+     -y (before issue 12); `yaw_mode="keep"` keeps the clip's own heading;
    - left-hand clips are mirrored across the sagittal (y-z) plane through the object's start, hand and object
      together, onto the right-handed Adroit (`mirror_clip`);
    - translation: the object's mesh origin at the first frame lands at `object_start_xy` (x = -0.06, y = 0, as
@@ -113,7 +116,8 @@ class MappingConfig:
         scale: human-to-robot scale; None = robot middle-finger chain length / the subject's (median over frames).
         place_on_table: False keeps the gravity-aligned clip frame (no yaw, mirror offset or translation) - for
             keypoints already in the simulator frame.
-        yaw_mode: "approach" (wrist-from-object direction at frame 0 becomes -y) or "keep".
+        yaw_mode: "forearm" (the forearm direction at the grasp becomes -y), "approach" (wrist-from-object
+            direction at frame 0 becomes -y) or "keep".
         object_start_xy: where the object's mesh origin sits at frame 0 [m].
         table_clearance: extra height of the object's lowest point above the table at frame 0 [m].
     """
@@ -121,15 +125,15 @@ class MappingConfig:
     correspondence: Correspondence = field(default_factory=Correspondence)
     scale: float | None = None
     place_on_table: bool = True
-    yaw_mode: Literal["approach", "keep"] = "approach"
+    yaw_mode: Literal["forearm", "approach", "keep"] = "forearm"
     object_start_xy: tuple[float, float] = (-0.06, 0.0)
     table_clearance: float = 0.0
 
     def __post_init__(self) -> None:
         if self.scale is not None and not (np.isfinite(self.scale) and 0.2 < self.scale < 5.0):
             raise ValidationError(f"MappingConfig.scale: got {self.scale}, expected None or in (0.2, 5)")
-        if self.yaw_mode not in ("approach", "keep"):
-            raise ValidationError(f"MappingConfig.yaw_mode: got {self.yaw_mode!r}, expected 'approach' or 'keep'")
+        if self.yaw_mode not in ("forearm", "approach", "keep"):
+            raise ValidationError(f"MappingConfig.yaw_mode: got {self.yaw_mode!r}, expected 'forearm', 'approach' or 'keep'")
         if len(self.object_start_xy) != 2 or not np.isfinite(self.object_start_xy).all():
             raise ValidationError(f"MappingConfig.object_start_xy: got {self.object_start_xy}, expected 2 finite floats")
 
@@ -214,6 +218,18 @@ def mirror_clip(keypoints: np.ndarray, object_pose: np.ndarray, plane_x: float =
     return kp, pose
 
 
+def grasp_frame(keypoints: np.ndarray, object_pose: np.ndarray, object_vertices: np.ndarray) -> int:
+    """The frame whose palm centre (midway wrist - middle MCP) is nearest the centre of the object's bounding box.
+
+    Args:
+        keypoints: (T, 21, 3), object_pose: (T, 4, 4) in one frame; object_vertices: (V, 3) object frame [m].
+    """
+    c_local = 0.5 * (object_vertices.min(axis=0) + object_vertices.max(axis=0))
+    centre = np.einsum("tij,j->ti", object_pose[:, :3, :3], c_local) + object_pose[:, :3, 3]
+    palm = 0.5 * (keypoints[:, C.KP_WRIST] + keypoints[:, C.KP_MIDDLE_MCP])
+    return int(np.argmin(np.linalg.norm(palm - centre, axis=1)))
+
+
 def table_transform(
     keypoints: np.ndarray,
     object_pose: np.ndarray,
@@ -242,8 +258,12 @@ def table_transform(
         return L @ p + t
 
     if config.place_on_table:
-        if config.yaw_mode == "approach":
-            d = apply(keypoints[0, C.KP_WRIST]) - apply(object_pose[0, :3, 3])
+        if config.yaw_mode in ("approach", "forearm"):
+            if config.yaw_mode == "approach":
+                d = apply(keypoints[0, C.KP_WRIST]) - apply(object_pose[0, :3, 3])
+            else:
+                g = grasp_frame(keypoints, object_pose, object_vertices)
+                d = L @ (keypoints[g, C.KP_WRIST] - keypoints[g, C.KP_MIDDLE_MCP])
             d[2] = 0.0
             if np.linalg.norm(d) > 1e-6:
                 R_yaw = _rotation_between(d / np.linalg.norm(d), np.array([0.0, -1.0, 0.0]))

@@ -1,9 +1,11 @@
 """The retargeted robot reference of one clip, and the pipeline that makes it.
 
 `retarget_trajectory` = validate -> `mapping.table_transform` (clip frame -> table frame, left hands mirrored)
--> `mapping.ik_targets` -> `ik.solve_ik` -> forward kinematics of the solution (`robot_keypoints` are always
-FK of `robot_qpos`, never the targets) -> kinematic replay with MuJoCo collision checks between the hand
-geoms and the object mesh (`pregrasp_step`).
+-> `mapping.ik_targets` -> `ik.solve_ik` (coupling tendons respected) -> kinematic replay with MuJoCo collision
+checks between the hand geoms and the object's collision geometry (`pregrasp_step`) -> the staged closure
+(`closure`: contact targets at the grasp frame, an opened pre-shape, all fingers closing together; contacts
+replayed again) -> forward kinematics of the solution (`robot_keypoints` are always FK of `robot_qpos`, never
+the targets) -> the realizability report (`realizability`).
 
 Glossary: T frames, J = 30 joints, K = 21 keypoints.
 """
@@ -22,13 +24,24 @@ import numpy as np
 from dhoi_bench.core.files import read_npz
 from dhoi_bench.core.errors import FormatError, MissingFileError, ShapeError, ValidationError
 import dhoi_bench.retarget.constants as C
-from dhoi_bench.retarget.adroit import forward_sites, hand_model, hand_object_model, site_ids
+from dhoi_bench.retarget.adroit import forward_sites, hand_model, hand_object_model, joint_ranges, site_ids
+from dhoi_bench.retarget.closure import (
+    ClosureConfig, SurfaceSampler, complete_grasp, grasp_step, preshape, staged_closure,
+)
 from dhoi_bench.retarget.ik import IKConfig, solve_ik
+from dhoi_bench.retarget.realizability import Realizability, realizability
 from dhoi_bench.retarget.mapping import (
     FrameInfo, MappingConfig, RobotHandGeometry, human_to_robot_scale, ik_targets, table_transform,
 )
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: Formats `RobotReference.load` still reads (1: before the staged closure; loads with closure_start = None).
+READABLE_VERSIONS = (1, 2)
+#: Version of the retargeting pipeline beyond its config (the robot model, the IK's constraints, the closure):
+#: part of `RetargetConfig.hash`, so references cached by an older pipeline are never reused.
+#: 2: floating-base ranges widened (`constants.ARM_RANGES`), coupling tendons in the IK, yaw from the forearm,
+#: staged closure (issue 12).
+PIPELINE_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -39,19 +52,22 @@ class RetargetConfig:
         mapping: clip placement, scale and correspondence.
         ik: the IK settings.
         contact_distance: a hand geom touches the object when their signed distance is <= this [m].
+        closure: the staged closure (`closure.staged_closure`: pre-shape, then all fingers closing together);
+            None = the retargeted human fingers as they are.
     """
 
     mapping: MappingConfig = field(default_factory=MappingConfig)
     ik: IKConfig = field(default_factory=IKConfig)
     contact_distance: float = 0.0
+    closure: ClosureConfig | None = field(default_factory=ClosureConfig)
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.contact_distance) and abs(self.contact_distance) < 0.05):
             raise ValidationError(f"RetargetConfig.contact_distance: got {self.contact_distance}, expected |d| < 0.05 m")
 
     def hash(self) -> str:
-        """Short sha256 of the config's JSON form."""
-        blob = json.dumps(dataclasses.asdict(self), sort_keys=True, default=str)
+        """Short sha256 of the config's JSON form and `PIPELINE_VERSION`."""
+        blob = json.dumps({"config": dataclasses.asdict(self), "pipeline": PIPELINE_VERSION}, sort_keys=True, default=str)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -73,6 +89,11 @@ class RobotReference:
         table_from_clip: (4, 4) the affine clip-frame -> table-frame map used.
         scale: the human-to-robot scale used.
         source, clip_id, config_hash: provenance.
+        closure_start, grasp_step: the fingers close together from the pre-shape (held up to closure_start) to
+            the grasp (reached at grasp_step), `closure.staged_closure`; None for a reference without a staged
+            closure (format 1 files, `RetargetConfig.closure = None`).
+        realizability: the realizability report (`realizability.Realizability`: fingertip FK error, penetration,
+            coupling, fingertips in contact at the grasp frame); None in files written before it existed.
     """
 
     robot_qpos: np.ndarray
@@ -87,6 +108,9 @@ class RobotReference:
     source: str
     clip_id: str
     config_hash: str
+    closure_start: int | None = None
+    grasp_step: int | None = None
+    realizability: Realizability | None = None
 
     def __post_init__(self) -> None:
         T = self.robot_qpos.shape[0]
@@ -102,6 +126,10 @@ class RobotReference:
             raise ValidationError(f"RobotReference.pregrasp_step: got {self.pregrasp_step}, expected 0..{T - 1}")
         if not (np.isfinite(self.fps) and self.fps > 0):
             raise ValidationError(f"RobotReference.fps: got {self.fps}, expected > 0")
+        if (self.closure_start is None) != (self.grasp_step is None) or (
+                self.closure_start is not None and not 0 <= self.closure_start <= self.grasp_step < max(T, 1)):
+            raise ValidationError(f"RobotReference closure_start {self.closure_start} / grasp_step {self.grasp_step}: "
+                                  f"expected both None or 0 <= closure_start <= grasp_step <= {T - 1}")
 
     @property
     def num_frames(self) -> int:
@@ -116,6 +144,9 @@ class RobotReference:
             object_mirrored=self.object_mirrored, table_from_clip=self.table_from_clip, scale=self.scale,
             source=self.source, clip_id=self.clip_id, config_hash=self.config_hash,
             joint_names=np.array(C.ADROIT_JOINTS),
+            closure_start=-1 if self.closure_start is None else self.closure_start,
+            grasp_step=-1 if self.grasp_step is None else self.grasp_step,
+            **({} if self.realizability is None else {"realizability": self.realizability.to_array()}),
         )
 
     @staticmethod
@@ -129,8 +160,16 @@ class RobotReference:
                                    "clip_id", "config_hash", "joint_names") if k not in z.files]
             if missing:
                 raise FormatError(f"{path}: not a RobotReference, missing keys {missing}")
-            if int(z["format_version"]) != FORMAT_VERSION:
-                raise FormatError(f"{path}: format_version {int(z['format_version'])}, expected {FORMAT_VERSION}")
+            version = int(z["format_version"])
+            if version not in READABLE_VERSIONS:
+                raise FormatError(f"{path}: format_version {version}, expected one of {READABLE_VERSIONS}; "
+                                  "re-run `dhoi-bench retarget` to rebuild it")
+            closure = (None, None)
+            if version >= 2:
+                if "closure_start" not in z.files or "grasp_step" not in z.files:
+                    raise FormatError(f"{path}: format 2 RobotReference without closure_start / grasp_step")
+                cs, gs = int(z["closure_start"]), int(z["grasp_step"])
+                closure = (None, None) if cs < 0 else (cs, gs)
             if tuple(str(n) for n in z["joint_names"]) != C.ADROIT_JOINTS:
                 raise FormatError(f"{path}: joint order differs from constants.ADROIT_JOINTS")
             return RobotReference(
@@ -139,6 +178,8 @@ class RobotReference:
                 contact=z["contact"].astype(bool), fps=float(z["fps"]), object_mirrored=bool(z["object_mirrored"]),
                 table_from_clip=z["table_from_clip"].astype(np.float64), scale=float(z["scale"]),
                 source=str(z["source"]), clip_id=str(z["clip_id"]), config_hash=str(z["config_hash"]),
+                closure_start=closure[0], grasp_step=closure[1],
+                realizability=Realizability.from_array(z["realizability"]) if "realizability" in z.files else None,
             )
 
 
@@ -165,9 +206,12 @@ def _mesh_parts(object_mesh: Any) -> list[tuple[np.ndarray, np.ndarray]]:
 
 def contact_replay(
     robot_qpos: np.ndarray, object_pose: np.ndarray, parts: Sequence[tuple[np.ndarray, np.ndarray]], contact_distance: float = 0.0,
+    ho: Any = None,
 ) -> np.ndarray:
-    """(T,) bool: does the kinematically replayed hand touch the object at each frame (MuJoCo collision)."""
-    ho = hand_object_model(parts)
+    """(T,) bool: does the kinematically replayed hand touch the object at each frame (MuJoCo collision).
+
+    `ho`: the `adroit.hand_object_model(parts)` if already compiled (None = compile it)."""
+    ho = hand_object_model(parts) if ho is None else ho
     m, d = ho.model, mujoco.MjData(ho.model)
     obj = set(int(g) for g in ho.object_geom_ids)
     out = np.zeros(robot_qpos.shape[0], dtype=bool)
@@ -222,6 +266,7 @@ def retarget_trajectory(
     source: str = "",
     clip_id: str = "",
     model: mujoco.MjModel | None = None,
+    collision_parts: Any = None,
 ) -> RobotReference:
     """Retarget one clip onto the Adroit hand.
 
@@ -233,6 +278,9 @@ def retarget_trajectory(
         object_mesh: trimesh.Trimesh in metres (or a sequence of convex parts) in the object frame.
         fps: frames per second of the clip.
         model: the hand-only model (None = `adroit.hand_model()`).
+        collision_parts: the object's collision geometry in the simulator (e.g. its convex decomposition, same
+            forms as object_mesh) for the kinematic contact labels (`contact`, `pregrasp_step`), so that they
+            mean what the simulated contacts mean; None = object_mesh (whose parts collide as convex hulls).
     Raises:
         ShapeError, ValidationError: wrong shapes, NaNs, missing object or mesh.
     """
@@ -246,24 +294,51 @@ def retarget_trajectory(
     tt = table_transform(kp, pose, np.concatenate([p[0] for p in parts]), side, frame_info, mp)
     kp_table = tt.points(kp)
     pose_table = tt.poses(pose)
+    hulls = parts if collision_parts is None else _mesh_parts(collision_parts)
     if tt.mirrored:
         parts = [(v * np.array([-1.0, 1.0, 1.0]), f[:, ::-1].copy()) for v, f in parts]
+        hulls = [(v * np.array([-1.0, 1.0, 1.0]), f[:, ::-1].copy()) for v, f in hulls]
     geometry = RobotHandGeometry.from_model(model, mp.correspondence)
     scale = human_to_robot_scale(kp_table, geometry, mp)
     targets = ik_targets(kp_table, geometry, mp.correspondence, scale)
     qpos = solve_ik(model, targets, fps, config.ik, mp.correspondence.palm_position_cost, mp.correspondence.palm_orientation_cost)
+    ik_qpos = qpos
+    ho = hand_object_model(hulls)
+    contact, pregrasp = _contacts(qpos, pose_table, hulls, config.contact_distance, ho)
+    closure_start = grasp = None
+    if config.closure is not None:
+        cc = config.closure
+        grasp = grasp_step(pose_table, pregrasp, cc.closure_steps, cc.move_threshold)
+        surface = SurfaceSampler(parts, cc.surface_samples)
+        q_close = qpos[grasp]
+        if cc.contact_reach is not None:
+            q_close, _, _ = complete_grasp(model, q_close, pose_table[grasp], surface, cc)
+        q_pre, _ = preshape(model, q_close, pose_table[grasp], surface, cc)
+        qpos, closure_start = staged_closure(qpos, q_pre, q_close, grasp, cc.closure_steps, joint_ranges(model))
+        contact, pregrasp = _contacts(qpos, pose_table, hulls, config.contact_distance, ho)
     robot_kp = forward_sites(model, qpos, site_ids(model, C.ROBOT_KEYPOINT_SITES))
-    contact = contact_replay(qpos, pose_table, parts, config.contact_distance)
-    first = int(np.argmax(contact)) if contact.any() else -1
-    pregrasp = max(first - 1, 0) if first >= 0 else qpos.shape[0] - 1
+    tip_sites = tuple(s for s in C.TIP_SITES if s in targets.sites)
+    report = realizability(model, ik_qpos, tip_sites, targets.positions[:, [targets.sites.index(s) for s in tip_sites]],
+                           qpos, pose_table, hulls,
+                           grasp if grasp is not None else min(pregrasp + 1, qpos.shape[0] - 1), ho)
     return RobotReference(
         robot_qpos=qpos, robot_keypoints=robot_kp, object_pose=pose_table, pregrasp_step=pregrasp, contact=contact,
         fps=float(fps), object_mirrored=tt.mirrored, table_from_clip=tt.A, scale=float(scale), source=source,
-        clip_id=clip_id, config_hash=config.hash(),
+        clip_id=clip_id, config_hash=config.hash(), closure_start=closure_start, grasp_step=grasp,
+        realizability=report,
     )
 
 
-def retarget_hoi_trajectory(traj: Any, object_mesh: Any, config: RetargetConfig = RetargetConfig(), source: str = "") -> RobotReference:
+def _contacts(qpos: np.ndarray, pose: np.ndarray, parts, contact_distance: float, ho: Any = None) -> tuple[np.ndarray, int]:
+    """(contact (T,) bool, pre-grasp frame) of a kinematic replay (`RobotReference.pregrasp_step`)."""
+    contact = contact_replay(qpos, pose, parts, contact_distance, ho)
+    first = int(np.argmax(contact)) if contact.any() else -1
+    return contact, (max(first - 1, 0) if first >= 0 else qpos.shape[0] - 1)
+
+
+def retarget_hoi_trajectory(
+    traj: Any, object_mesh: Any, config: RetargetConfig = RetargetConfig(), source: str = "", collision_parts: Any = None,
+) -> RobotReference:
     """Glue for a `dhoi_bench.core.trajectory.HOITrajectory`: MANO forward kinematics, then `retarget_trajectory`.
 
     Frames with `traj.valid == False` (e.g. an estimator's missed frames) hold the finite filled values the
@@ -286,4 +361,5 @@ def retarget_hoi_trajectory(traj: Any, object_mesh: Any, config: RetargetConfig 
     pose = np.zeros((T, 4, 4))
     pose[:, :3, :3], pose[:, :3, 3], pose[:, 3, 3] = traj.obj_rotmat, traj.obj_trans, 1.0
     info = FrameInfo(frame=traj.frame, gravity=np.asarray(traj.gravity), T_world_cam=traj.T_world_cam)
-    return retarget_trajectory(kp, pose, traj.side, info, object_mesh, float(traj.fps), config, source=source, clip_id=traj.clip_id)
+    return retarget_trajectory(kp, pose, traj.side, info, object_mesh, float(traj.fps), config, source=source, clip_id=traj.clip_id,
+                               collision_parts=collision_parts)

@@ -10,7 +10,7 @@ pytest.importorskip("mujoco")
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
 import dhoi_bench.envs as E  # noqa: E402
-from dhoi_bench.core.errors import DhoiError, FormatError, MissingFileError, NotAvailableError, ValidationError  # noqa: E402
+from dhoi_bench.core.errors import DhoiError, FormatError, MissingFileError, ValidationError  # noqa: E402
 from dhoi_bench.envs.reference_plan import transform_arm, yaw_matrix  # noqa: E402
 from dhoi_bench.envs.relocate import OBS_DIM, REWARD_TERMS, RelocateConfig  # noqa: E402
 from dhoi_bench.retarget import constants as C  # noqa: E402
@@ -177,14 +177,100 @@ def test_reference_npz_and_gym_make(references, cache_dir, tmp_path):
     env.close()
 
 
-def test_render_rgb_array_or_clear_error(references, cache_dir):
-    env = E.RelocateEnv(references["relocate_mug"], "025_mug", cache_dir=cache_dir, render_mode="rgb_array",
-                        width=64, height=48)
-    env.reset(seed=0)
-    try:
-        img = env.render()
-    except NotAvailableError as exc:
-        assert "MUJOCO_GL" in str(exc)
-        return
-    assert img.shape == (48, 64, 3) and img.dtype == np.uint8 and img.std() > 0
-    env.close()
+_RENDER_SCRIPT = """
+import sys
+import mujoco
+import numpy as np
+import dhoi_bench.envs as E
+from dhoi_bench.core.errors import NotAvailableError
+
+cache, out, W, H = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+env = E.RelocateEnv(E.load_reference("relocate_mug", cache_dir=cache), "025_mug", cache_dir=cache,
+                    render_mode="rgb_array", width=W, height=H)
+env.reset(seed=0)
+try:
+    img = env.render()
+except NotAvailableError as exc:
+    print("NotAvailableError:", exc)
+    sys.exit(3)
+m, d = env.model, env.data
+m.light_castshadow[:] = 0  # no shadows, no reflections: the pixels that change are the object's own
+m.mat_reflectance[:] = 0.0
+img = env.render()
+obj, cam = m.body("object").id, m.camera("view").id
+com = d.xipos[obj].copy()
+verts = []  # world vertices of the object's visible meshes
+for g in range(m.ngeom):
+    if m.geom_bodyid[g] == obj and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH and m.geom_rgba[g, 3] > 0 and m.geom_group[g] < 3:
+        k = m.geom_dataid[g]
+        v = m.mesh_vert[m.mesh_vertadr[k]: m.mesh_vertadr[k] + m.mesh_vertnum[k]]
+        verts.append(d.geom_xpos[g] + v @ d.geom_xmat[g].reshape(3, 3).T)
+a = m.jnt_qposadr[m.body_jntadr[obj]]
+d.qpos[a: a + 3] += [100.0, 100.0, 0.0]  # the object far out of view, nothing else changed
+mujoco.mj_forward(m, d)
+img_without = env.render()
+np.savez(out, img=img, img_without=img_without, com=com, verts=np.concatenate(verts), cam_pos=d.cam_xpos[cam], cam_mat=d.cam_xmat[cam].reshape(3, 3),
+         fovy=m.cam_fovy[cam])
+env.close()
+"""
+
+
+def _run_render(tmp_path, cache_dir, backend: str | None, W: int, H: int):
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY", "WAYLAND_DISPLAY")}
+    if backend is not None:
+        env["MUJOCO_GL"] = backend  # read by mujoco at import: only a fresh process can choose it
+    out = tmp_path / f"render-{backend}.npz"
+    proc = subprocess.run([sys.executable, "-c", _RENDER_SCRIPT, str(cache_dir), str(out), str(W), str(H)],
+                          env=env, capture_output=True, text=True, timeout=300)
+    return proc, out
+
+
+def test_render_headless_shows_the_object_where_the_camera_projects_it(cache_dir, tmp_path):
+    """Offscreen rendering of the "view" camera under MUJOCO_GL=egl (osmesa as the fallback): a real image, and
+    the pixels that change when the object is moved out of view (shadows and reflections off) cover the
+    projection of its centre of mass and span the projection of its mesh vertices (pinhole of that camera)."""
+    W, H = 256, 192
+    for backend in ("egl", "osmesa"):
+        proc, out = _run_render(tmp_path, cache_dir, backend, W, H)
+        if proc.returncode == 0:
+            break
+        assert proc.returncode == 3, proc.stderr[-3000:]  # only "no GL" may stop it
+        assert "MUJOCO_GL" in proc.stdout
+    else:
+        pytest.skip(f"no offscreen GL backend (egl, osmesa) on this machine: {proc.stdout.strip()[-300:]}")
+    r = np.load(out)
+    img, img_without = r["img"], r["img_without"]
+    assert img.shape == (H, W, 3) and img.dtype == np.uint8
+    assert img.std() > 10 and len(np.unique(img.reshape(-1, 3), axis=0)) > 50  # not blank, not one flat colour
+    # pinhole of the MuJoCo camera: it looks along -z of cam_mat, y up, fovy vertical
+    p = r["cam_mat"].T @ (r["com"] - r["cam_pos"])
+    assert p[2] < 0, "the object is behind the camera"
+    f = 0.5 * H / np.tan(np.radians(float(r["fovy"])) / 2)
+
+    def project(x):  # (N, 3) world -> (N, 2) continuous pixel coordinates (u right, v down; pixel c spans [c, c+1))
+        pc = (x - r["cam_pos"]) @ r["cam_mat"]
+        return np.stack([W / 2 + f * pc[:, 0] / -pc[:, 2], H / 2 - f * pc[:, 1] / -pc[:, 2]], axis=1)
+
+    (u, v), = project(r["com"][None])
+    assert 0 <= u < W and 0 <= v < H
+    obj = np.abs(img.astype(int) - img_without.astype(int)).max(axis=2) > 8  # (H, W) the object's pixels
+    assert 0.002 < obj.mean() < 0.5
+    col, row = int(u), int(v)
+    assert obj[row - 1: row + 2, col - 1: col + 2].all(), "the object's centre of mass does not project onto it"
+    uv = project(r["verts"])
+    rows, cols = np.nonzero(obj)
+    box_img = np.array([cols.min(), rows.min(), cols.max() + 1, rows.max() + 1])
+    box_mesh = np.concatenate([uv.min(axis=0), uv.max(axis=0)])
+    np.testing.assert_allclose(box_img, box_mesh, atol=1.5)  # the silhouette's extent, to a pixel
+
+
+def test_render_without_gl_backend_names_mujoco_gl(cache_dir, tmp_path):
+    proc, _ = _run_render(tmp_path, cache_dir, None, 32, 24)
+    if proc.returncode == 0:
+        pytest.skip("a default GL context could be created without MUJOCO_GL (a display is available)")
+    assert proc.returncode == 3, proc.stderr[-3000:]
+    assert "MUJOCO_GL=egl" in proc.stdout

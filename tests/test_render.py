@@ -174,3 +174,83 @@ def test_clear_errors():
         RenderMesh(np.zeros((3, 3)), np.array([[0, 1, 3]]))
     with pytest.raises(ShapeError, match="rgb"):
         save_jpeg("/tmp/never.jpg", np.zeros((4, 4), dtype=np.uint8))
+
+
+_MUJOCO_SCRIPT = """
+import sys
+import mujoco
+import numpy as np
+
+scene, out, W, H, fovy = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), float(sys.argv[5])
+s = np.load(scene)
+spec = mujoco.MjSpec()
+spec.visual.global_.offwidth, spec.visual.global_.offheight = W, H
+# camera at the origin turned 180 deg about x (axes x, -y, -z): it looks along +z with image y down, so its
+# OpenCV frame is the world frame
+spec.worldbody.add_camera(name="cam", pos=[0, 0, 0], quat=[0, 1, 0, 0], fovy=fovy)
+for k in range(int(s["n"])):
+    spec.add_mesh(name=f"m{k}", uservert=s[f"v{k}"].ravel().tolist(), userface=s[f"f{k}"].ravel().tolist())
+    spec.worldbody.add_geom(name=f"g{k}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"m{k}")
+m = spec.compile()
+d = mujoco.MjData(m)
+mujoco.mj_forward(m, d)
+try:
+    r = mujoco.Renderer(m, H, W)
+except Exception as exc:  # no GL context on this machine with this backend
+    print("NO_GL", repr(exc))
+    sys.exit(3)
+r.update_scene(d, camera="cam")
+r.enable_segmentation_rendering()
+seg = r.render()[..., 0].copy()  # geom id, -1 = background
+r.disable_segmentation_rendering()
+r.enable_depth_rendering()
+depth = r.render().copy()
+np.savez(out, seg=seg, depth=depth, geom_ids=[m.geom(f"g{k}").id for k in range(int(s["n"]))])
+"""
+
+
+def test_silhouettes_and_depth_agree_with_mujoco_offscreen(tmp_path):
+    """The rasteriser against an independent renderer: MuJoCo's OpenGL offscreen rendering (MUJOCO_GL=egl, in a
+    subprocess since mujoco picks its GL backend at import) of the same meshes from the same pinhole camera.
+    Pixel centres at (c + 0.5, r + 0.5) in GL, so cx = W / 2 - 0.5 here; fx = fy = (H / 2) / tan(fovy / 2)."""
+    import os
+    import subprocess
+    import sys
+
+    fovy, Wm, Hm = 50.0, 80, 60
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.25)
+    box = trimesh.creation.box((0.9, 0.5, 0.3))
+    meshes = [(np.asarray(sphere.vertices) + [0.12, -0.05, 1.6], np.asarray(sphere.faces)),
+              (np.asarray(box.vertices) + [-0.15, 0.1, 2.2], np.asarray(box.faces))]  # the box partly behind
+    scene = tmp_path / "scene.npz"
+    np.savez(scene, n=len(meshes), **{f"v{k}": v for k, (v, _) in enumerate(meshes)},
+             **{f"f{k}": f for k, (_, f) in enumerate(meshes)})
+    out = tmp_path / "mujoco.npz"
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    for backend in ("egl", "osmesa"):
+        proc = subprocess.run([sys.executable, "-c", _MUJOCO_SCRIPT, str(scene), str(out), str(Wm), str(Hm), str(fovy)],
+                              env={**env, "MUJOCO_GL": backend}, capture_output=True, text=True, timeout=120)
+        if proc.returncode == 0:
+            break
+        assert proc.returncode == 3 and "NO_GL" in proc.stdout, proc.stderr[-3000:]  # only a missing GL may stop it
+    else:
+        pytest.skip(f"no MuJoCo offscreen GL backend (egl, osmesa): {proc.stdout.strip()[-300:]}")
+    ref = np.load(out)
+    f = 0.5 * Hm / np.tan(np.radians(fovy) / 2)
+    K_gl = np.array([[f, 0.0, Wm / 2 - 0.5], [0.0, f, Hm / 2 - 0.5], [0.0, 0.0, 1.0]])
+    _, seg, depth = render_frame([RenderMesh(v, fc, label=k + 1) for k, (v, fc) in enumerate(meshes)], K_gl, np.eye(4), Wm, Hm)
+    seg_mj = np.zeros_like(seg)
+    for k, gid in enumerate(ref["geom_ids"]):
+        seg_mj[ref["seg"] == gid] = k + 1
+    # interior = the 3 x 3 neighbourhood has one label in our image: only silhouette edges may disagree
+    pad = np.pad(seg, 1, mode="edge")
+    nbhd = np.stack([pad[1 + dr: 1 + dr + Hm, 1 + dc: 1 + dc + Wm] for dr in (-1, 0, 1) for dc in (-1, 0, 1)])
+    interior = (nbhd == seg).all(axis=0)
+    np.testing.assert_array_equal(seg_mj[interior], seg[interior])
+    for label in (1, 2):
+        a, b = seg == label, seg_mj == label
+        assert a.sum() > 200 and (a & b).sum() / (a | b).sum() > 0.97
+    hit = interior & (seg > 0)
+    # measured: 0 pixels differ and depth within 3 um on this machine (Mesa llvmpipe); MuJoCo reads its depth back
+    # from a 24-bit buffer
+    np.testing.assert_allclose(depth[hit], ref["depth"][hit], atol=1e-3)

@@ -44,7 +44,7 @@ def clip(model):
     return q, kp, pose, trimesh.creation.box((0.04, 0.04, 0.04))
 
 
-IDENTITY_CFG = R.RetargetConfig(mapping=M.MappingConfig(scale=1.0, place_on_table=False))
+IDENTITY_CFG = R.RetargetConfig(mapping=M.MappingConfig(scale=1.0, place_on_table=False), closure=None)
 WORLD = M.FrameInfo("world", GRAVITY)
 
 
@@ -195,27 +195,35 @@ def test_mirror_twice_is_identity(clip):
 def test_table_frame_placement_and_invariance(clip):
     """A camera-frame copy (random rotation, gravity in the camera frame) gives the same reference as the world
     clip; the object starts at (-0.06, 0) with its lowest point on the table; a mirrored left clip of the same
-    motion retargets to the same robot motion (symmetric box)."""
+    motion retargets to the same robot motion (symmetric box). The mapping is under test: no staged closure."""
     _, kp, pose, box = clip
     kp, pose = kp[:25], pose[:25]
-    ref = R.retarget_trajectory(kp, pose, "right", WORLD, box, FPS)
+    cfg = R.RetargetConfig(closure=None)
+    ref = R.retarget_trajectory(kp, pose, "right", WORLD, box, FPS, cfg)
     np.testing.assert_allclose(ref.object_pose[0, :2, 3], [-0.06, 0.0], atol=1e-12)
     verts0 = box.vertices @ ref.object_pose[0, :3, :3].T + ref.object_pose[0, :3, 3]
     assert abs(verts0[:, 2].min()) < 1e-12
-    wrist = ref.table_from_clip[:3, :3] @ kp[0, C.KP_WRIST] + ref.table_from_clip[:3, 3]
-    assert abs(wrist[0] + 0.06) < 1e-9 and wrist[1] < 0  # the hand approaches from -y
+    # the default yaw: the forearm (middle MCP -> wrist) at the grasp frame points to -y, where the Adroit's is
+    g = M.grasp_frame(kp, pose, np.asarray(box.vertices))
+    A_ = ref.table_from_clip
+    fore = A_[:3, :3] @ (kp[g, C.KP_WRIST] - kp[g, C.KP_MIDDLE_MCP])
+    np.testing.assert_allclose(fore[:2] / np.linalg.norm(fore[:2]), [0.0, -1.0], atol=1e-9)
+    ref_app = R.retarget_trajectory(kp, pose, "right", WORLD, box, FPS,
+                                    R.RetargetConfig(mapping=M.MappingConfig(yaw_mode="approach"), closure=None))
+    wrist = ref_app.table_from_clip[:3, :3] @ kp[0, C.KP_WRIST] + ref_app.table_from_clip[:3, 3]
+    assert abs(wrist[0] + 0.06) < 1e-9 and wrist[1] < 0  # "approach": the hand approaches from -y
     R_cam = Rotation.from_euler("xyz", [0.7, -1.1, 2.0]).as_matrix()
     T_world_cam = np.eye(4)
     T_world_cam[:3, :3], T_world_cam[:3, 3] = R_cam, [0.1, -0.4, 0.9]
     kp_cam = (kp - T_world_cam[:3, 3]) @ R_cam
     pose_cam = np.linalg.inv(T_world_cam) @ pose
-    ref_cam = R.retarget_trajectory(kp_cam, pose_cam, "right", M.FrameInfo("camera", R_cam.T @ GRAVITY), box, FPS)
+    ref_cam = R.retarget_trajectory(kp_cam, pose_cam, "right", M.FrameInfo("camera", R_cam.T @ GRAVITY), box, FPS, cfg)
     np.testing.assert_allclose(ref_cam.robot_qpos, ref.robot_qpos, atol=1e-6)
     np.testing.assert_allclose(ref_cam.object_pose, ref.object_pose, atol=1e-9)
-    ref_ext = R.retarget_trajectory(kp_cam, pose_cam, "right", M.FrameInfo("camera", R_cam.T @ GRAVITY, T_world_cam), box, FPS)
+    ref_ext = R.retarget_trajectory(kp_cam, pose_cam, "right", M.FrameInfo("camera", R_cam.T @ GRAVITY, T_world_cam), box, FPS, cfg)
     np.testing.assert_allclose(ref_ext.robot_qpos, ref.robot_qpos, atol=1e-6)
     kp_l, pose_l = M.mirror_clip(kp, pose)
-    ref_l = R.retarget_trajectory(kp_l, pose_l, "left", WORLD, box, FPS)
+    ref_l = R.retarget_trajectory(kp_l, pose_l, "left", WORLD, box, FPS, cfg)
     assert ref_l.object_mirrored and not ref.object_mirrored
     np.testing.assert_allclose(ref_l.robot_qpos, ref.robot_qpos, atol=1e-6)
     np.testing.assert_array_equal(ref_l.contact, ref.contact)
@@ -283,7 +291,8 @@ def test_hoi_trajectory_glue(model, side):
 @pytest.mark.parametrize("obj,subject,index", [("025_mug", 3, 4), ("004_sugar_box", 4, 9),
                                                ("005_tomato_soup_can", 2, 14), ("025_mug", 2, 2)])
 def test_builtin_ground_truth_clips_fingertip_error(model, obj, subject, index):
-    """Built-in GT clips (the last one is a left hand): median scaled fingertip error under 10 mm."""
+    """Built-in GT clips (the last one is a left hand): median scaled fingertip error of the IK under 10 mm (without
+    the staged closure, which opens and closes the fingers on purpose: tests/test_executable_references.py)."""
     import torch
 
     from dhoi_bench.core.hand import mano
@@ -294,7 +303,7 @@ def test_builtin_ground_truth_clips_fingertip_error(model, obj, subject, index):
     layers = {s: mano.ManoLayer(mano.load_mano(side=s)).double() for s in ("right", "left")}
     cams = make_camera_rig(cfg, np.random.default_rng(0))
     traj = sequence_to_trajectory(make_sequence(cfg, layers.__getitem__, subject, index, obj, cams))
-    ref = R.retarget_hoi_trajectory(traj, load_object(obj), source="gt")
+    ref = R.retarget_hoi_trajectory(traj, load_object(obj), R.RetargetConfig(closure=None), source="gt")
     T = traj.num_frames
     kp = layers[traj.side].forward_rotmats(torch.as_tensor(traj.hand_rotmats), torch.as_tensor(traj.betas).expand(T, 10),
                                            torch.as_tensor(traj.hand_trans)).joints.numpy()
