@@ -180,6 +180,9 @@ class ReconstructConfig:
 class RetargetConfig:
     source: Path = _help("trajectory source directory")
     out: Path = _help("output directory of robot references")
+    allow_unrealizable: bool = _help("write references whose realizability report exceeds the documented limits "
+                                     "(dhoi_bench.retarget.realizability.LIMITS) instead of refusing them",
+                                     default=False)
 
 
 @dataclass(frozen=True)

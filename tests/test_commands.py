@@ -55,3 +55,22 @@ def test_data_estimates_gt_profile_reproduces_ground_truth(tiny_synth, tmp_path)
         est = source.load(clip.clip_id)
         np.testing.assert_allclose(est.hand_trans, clip.trajectory.hand_trans, atol=1e-9)
         np.testing.assert_allclose(est.obj_rotmat, clip.trajectory.obj_rotmat, atol=1e-9)
+
+
+def test_retarget_refuses_an_unrealizable_reference(tmp_path, capsys):
+    cfg = SynthConfig(subjects=3, sequences=5, seed=5)
+    layers = {s: ManoLayer(load_mano(None, side=s)).double() for s in ("right", "left")}
+    cams = make_camera_rig(cfg, np.random.default_rng(0))
+    traj = sequence_to_trajectory(make_sequence(cfg, layers.__getitem__, 2, 4, "004_sugar_box", cams))
+    far = traj.replace(obj_trans=traj.obj_trans + np.array([0.0, 0.0, 0.4]))  # the hand never reaches the object
+    src = tmp_path / "src"
+    far.save(src / f"{far.clip_id}.npz")
+    write_source_meta(src, "far", "test")
+    capsys.readouterr()
+    assert main(["retarget", "--source", str(src), "--out", str(tmp_path / "refs")]) == 2
+    captured = capsys.readouterr()
+    assert "tips_in_contact" in captured.err and "--allow-unrealizable" in captured.err
+    assert "| clip | tip error" in captured.out
+    assert not list((tmp_path / "refs").glob("*.npz"))
+    assert main(["retarget", "--source", str(src), "--out", str(tmp_path / "refs"), "--allow-unrealizable"]) == 0
+    assert (tmp_path / "refs" / f"{far.clip_id}.npz").is_file()
