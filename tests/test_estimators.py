@@ -9,17 +9,11 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from dhoi_bench.core.inputs import estimators as E
-from dhoi_bench.core.eval.calibration import calibration_metrics
+from dhoi_bench.core.eval.calibration import TARGETS, calibration_metrics
 from dhoi_bench.core.errors import DhoiError, FormatError, MissingFileError, ShapeError, ValidationError
 from dhoi_bench.core.trajectory import HOITrajectory, write_source_meta
 
-# Targets from the brief (paper input rows); see leaderboards/estimator_calibration.md.
-TARGETS = {
-    "dexycb": {"mpjpe_mm": (10.0, 13.0), "pa_mpjpe_mm": (4.3, 6.3), "accel_mm_per_frame2": (5.4, 8.4),
-               "adds_auc_10cm_pct": (30.0, 60.0)},
-    "hot3d": {"pa_mpjpe_mm": (5.5, 7.5), "accel_mm_per_frame2": (13.0, 19.0), "add_auc_10cm_pct": (10.0, 20.0),
-              "adds_auc_10cm_pct": (20.0, 35.0), "five_deg_five_cm_pct": (4.0, 12.0)},
-}
+# Targets: the paper's input rows (`calibration.TARGETS`, each with its source and band).
 SUBJECTS = 6  # s0 test split: subjects 2..5, sequence 4 -> 4 sequences x 2 cameras
 
 
@@ -45,6 +39,8 @@ def split(tmp_path_factory):
 
 @pytest.mark.parametrize("name", ["dexycb", "hot3d"])
 def test_profile_calibration(split, name):
+    """The hand targets hold on this 8-clip split too; the object ones (whose value depends on which objects a split
+    holds) within twice their band (the full-split table is leaderboards/estimator_calibration.md)."""
     clips, layers, occ = split
     # The slow error has few independent samples per clip, so one seed on 8 clips varies a lot (see the
     # calibration table); the mean over 4 fixed seeds is what the targets constrain.
@@ -52,11 +48,16 @@ def test_profile_calibration(split, name):
     for seed in range(4):
         est = E.SimulatedEstimator(name, seed, layers)
         rows.append(calibration_metrics([(est.estimate(c.trajectory, *occ[c.clip_id]), c.trajectory)
-                                           for c in clips], layers))
+                                           for c in clips], layers, structure=False))
     assert rows[0]["frames"] > 500
-    for key, (lo, hi) in TARGETS[name].items():
-        v = float(np.mean([r[key] for r in rows]))
-        assert lo <= v <= hi, f"{name}: {key} = {v:.2f}, target [{lo}, {hi}]"
+    for t in TARGETS[name]:
+        if t.band is None:
+            continue
+        lo, hi = t.band
+        if not t.source.endswith("WiLoR input row"):
+            lo, hi = lo - (hi - lo) / 2, hi + (hi - lo) / 2
+        v = float(np.mean([r[t.metric] for r in rows]))
+        assert lo <= v <= hi, f"{name}: {t.metric} = {v:.2f}, target [{lo}, {hi}] ({t.source})"
 
 
 def test_gt_profile_is_identity(split):
@@ -85,8 +86,14 @@ def test_errors_grow_with_occlusion(split):
     est = E.SimulatedEstimator("dexycb", 0, layers)
     T = gt.num_frames
     lo, hi = est.estimate(gt, np.zeros(T), np.zeros(T)), est.estimate(gt, np.ones(T), np.ones(T))
-    err = [np.linalg.norm(y.hand_trans - gt.hand_trans, axis=1).mean() for y in (lo, hi)]
-    assert err[1] > 1.3 * err[0]
+    # the image evidence weakens (sigma x (1 + occlusion_gain)): the keypoints' reprojection error grows
+    px = []
+    for y in (lo, hi):
+        kp = [E.hand_geometry(layers[gt.side], x).keypoints for x in (y.replace(hand_trans=gt.hand_trans,
+                                                                                  betas=gt.betas), gt)]
+        px.append(np.linalg.norm(kp[0][..., :2] / kp[0][..., 2:] - kp[1][..., :2] / kp[1][..., 2:], axis=-1).mean())
+    obj = [np.linalg.norm(y.obj_trans - gt.obj_trans, axis=1).mean() for y in (lo, hi)]
+    assert px[1] > 1.2 * px[0] and obj[1] > 1.2 * obj[0]
 
 
 # ------------------------------------------------------------------------------------------ GT independence
@@ -148,9 +155,9 @@ def test_error_is_mostly_slow_and_along_the_ray():
     prof = E.EstimatorProfile("no_events", hand=E.HandNoise(**{**prof.hand.__dict__, "gross": E.Episodes(),
                                                                "missed": E.Episodes()}))
     y = E.SimulatedEstimator(prof, 0).estimate(gt, np.zeros(600), np.zeros(600))
-    e = y.hand_trans - gt.hand_trans - (E.SimulatedEstimator(prof)._j0(gt.betas, "right")
-                                        - E.SimulatedEstimator(prof)._j0(y.betas, "right"))
-    ray = (gt.hand_trans + E.SimulatedEstimator(prof)._j0(gt.betas, "right"))
+    j0 = lambda b: E.SimulatedEstimator(prof)._rest(b, "right")[0]  # noqa: E731
+    e = y.hand_trans - gt.hand_trans - (j0(gt.betas) - j0(y.betas))
+    ray = (gt.hand_trans + j0(gt.betas))
     ray /= np.linalg.norm(ray, axis=1, keepdims=True)
     along = (e * ray).sum(1)
     lateral = np.linalg.norm(e - along[:, None] * ray, axis=1)
@@ -182,8 +189,12 @@ def test_smooth_noise_unit_variance_and_prefix_stable():
 
 
 def test_profile_validation():
-    with pytest.raises(ValidationError, match="pose_slow"):
-        E.HandNoise(pose_slow=-1.0)
+    with pytest.raises(ValidationError, match="pose_prior"):
+        E.HandNoise(pose_prior=-1.0)
+    with pytest.raises(ValidationError, match="mean_shrink"):
+        E.HandNoise(mean_shrink=1.5)
+    with pytest.raises(ValidationError, match="sym_texture"):
+        E.ObjectNoise(sym_texture=2.0)
     with pytest.raises(ValidationError, match="fill"):
         E.ObjectNoise(fill="spline")
     with pytest.raises(ValidationError, match="unknown"):

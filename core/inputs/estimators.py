@@ -1,33 +1,25 @@
 """Frozen estimators: the per-clip initial estimates y (hand and object trajectories) that refinement starts from.
 
-Glossary: T frames of a clip, 16 MANO joints (0 = global orientation), D noise channels, H x W image [px].
-Units: metres, radians, frames; trajectories are `HOITrajectory` (the frame of the ground truth they imitate).
+Glossary: T frames of a clip, 16 MANO joints (0 = global orientation), K = 21 hand keypoints, N object surface
+points, H x W image [px]. Units: metres, radians, frames; trajectories are `HOITrajectory` (the frame of the
+ground truth they imitate).
 
 An `EstimatorSource` turns a clip (a DexYCB `HOIClip` or a ground-truth `HOITrajectory`) into an estimate with
 the same clip id, frame count, frame, K and fps. Backends:
 * `PrecomputedSource(dir)`: estimates already on disk as a trajectory source (e.g. real WiLoR + FoundationPose
   outputs converted with `from_wilor_outputs` / `from_foundationpose_outputs` + `assemble_trajectory`).
-* `SimulatedEstimator(profile, seed)`: ground truth corrupted by a documented noise model (below), for data that
-  has ground truth. Named profiles `PROFILES["dexycb" | "hot3d" | "gt"]` are calibrated on the built-in test
-  split (`benchmarks/calibrate_estimators.py`, table in `leaderboards/estimator_calibration.md`).
+* `SimulatedEstimator(profile, seed)`: ground truth corrupted by the error model of
+  `dhoi_bench.core.inputs.estimator_profiles` (its docstring gives every component, parameter and source). Named
+  profiles `PROFILES["dexycb" | "hot3d" | "gt"]` are calibrated on the built-in test split
+  (`benchmarks/calibrate_estimators.py`, table in `leaderboards/estimator_calibration.md`).
 
-Noise model of `SimulatedEstimator` (per clip; every random draw comes from `rng([seed, crc32(clip_id), channel])`,
-so a clip's output depends on no other clip, and the draws never depend on ground truth or on T):
-* error(t) = (1 + occlusion_gain * occ(t)) * (sigma_slow * s(t) + sigma_jitter * w(t)), per channel, where s is
-  unit-variance slow noise (white noise through two cascaded causal AR(1) filters, pole exp(-1 / (tau * fps)),
-  stationary after a burn-in, so its frame-to-frame acceleration is negligible) and w is white noise (it sets
-  ACCEL). occ(t) in [0, 1] is the fraction of the hand (object) hidden by the object (hand) in frame t.
-* hand: axis-angle perturbations exp(delta_j) R_j of the 15 local joint rotations and of the global orientation;
-  per-clip betas noise; wrist position error concentrated along the camera ray through the wrist (depth error as
-  a fraction of the depth: monocular ambiguity) plus a smaller lateral error.
-* object: body-frame rotation noise whose component about the object's symmetry axis is `sym_axis_gain` times
-  larger; translation error along the camera ray plus lateral; episodes of 180 deg flips about that axis.
-* episodes (gross failures, flips, missed frames) start at frame t when u(t) < rate * (1 + event_occlusion_gain *
-  occ(t)) and last a geometric number of frames (mean `mean_frames`, at most `max_frames`); a gross failure adds a
-  constant random rotation / translation offset for its duration. Missed frames get `valid = False` and are filled
-  as pipelines do: "hold" (last valid estimate; the first valid one before it) or "interpolate" (linear / slerp).
-* Temporal support: a valid frame t depends only on the ground truth and occlusion of frames t - max_frames .. t
-  (episode starts); a filled frame on the frames of its gap and the two valid frames around it.
+What `SimulatedEstimator` computes per clip: the GT hand keypoints, joint centres and global joint rotations
+(MANO forward), the object's visible surface points, the camera frame (the trajectory's own for camera-frame clips;
+`T_world_cam` for world-frame ones, else the identity); then the Jacobians of their projections [ref px] w.r.t.
+the error parameters (hand: `hand_image_jacobian`, object: `object_image_jacobian`), the per-frame posterior shape
+(`estimator_profiles.posterior`), and applies the shaped error, the biases, the wrist depth / size coupling and
+the episodes. Rotation errors are applied on the left, in the parent (trajectory) frame: R_j <- exp(delta_j) R_j,
+R_obj <- exp(delta) R_obj F (F a symmetry element during a flip).
 Occlusion: from the segmentation (`HOIClip.seg`, 255 = hand, ycb id = object): occ = 1 - visible pixels /
 pixels of the object's silhouette rendered alone (`dhoi_bench.core.world.render`). When the clip has no segmentation
 (all-zero seg, e.g. `write_sequence(render=False)`, or a bare trajectory) the scene is re-rendered from the GT
@@ -36,205 +28,31 @@ per-frame array can be passed instead.
 """
 from __future__ import annotations
 
-import zlib
 from collections.abc import Iterable, Iterator, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
-from scipy.signal import lfilter
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 from dhoi_bench.core.errors import FormatError, MissingFileError, ShapeError, ValidationError
+from dhoi_bench.core.inputs.estimator_profiles import (
+    PROFILES, REFERENCE_FOCAL_PX, EstimatorProfile, Episodes, HandGeometry, HandNoise, ObjectNoise, camera_of,
+    continuous_symmetry_axis, episodes, exp_so3, get_profile, hand_geometry, hand_image_jacobian,
+    object_image_jacobian, object_surface, posterior, ray_frames, smooth_noise, stream, symmetry_axis,
+    symmetry_rotations)
 from dhoi_bench.core.trajectory import HOITrajectory, TrajectorySource, load_source, write_source_meta
 
 __all__ = ["EstimatorSource", "PrecomputedSource", "SimulatedEstimator", "HandNoise", "ObjectNoise", "Episodes",
            "EstimatorProfile", "PROFILES", "get_profile", "HandTrack", "ObjectTrack", "from_wilor_outputs",
            "from_foundationpose_outputs", "assemble_trajectory", "iter_estimates", "write_estimates",
-           "occlusion_fractions", "symmetry_axis", "smooth_noise"]
+           "occlusion_fractions", "symmetry_axis", "smooth_noise", "REFERENCE_FOCAL_PX", "camera_of",
+           "hand_image_jacobian", "object_image_jacobian", "HandGeometry", "hand_geometry", "object_surface",
+           "hand_size"]
 
 HAND_LABEL = 255  # seg value of the hand (DexYCB)
-
-
-# ------------------------------------------------------------------------------------------------ profiles
-def _check_nonneg(obj: Any) -> None:
-    for k, v in asdict(obj).items():
-        if isinstance(v, (int, float)) and not (np.isfinite(v) and v >= 0):
-            raise ValidationError(f"{type(obj).__name__}.{k}: must be a finite number >= 0, got {v!r}")
-
-
-@dataclass(frozen=True)
-class Episodes:
-    """Rare events that last a few frames: start rate per frame, mean / max duration [frames]."""
-
-    rate: float = 0.0
-    mean_frames: float = 1.0
-    max_frames: int = 1
-
-    def __post_init__(self) -> None:
-        _check_nonneg(self)
-        if self.rate > 1 or self.mean_frames < 1 or self.max_frames < 1:
-            raise ValidationError(f"Episodes: need rate in [0, 1], mean_frames >= 1, max_frames >= 1; got {self}")
-
-
-@dataclass(frozen=True)
-class HandNoise:
-    """Hand error model. Angles [rad] per axis-angle component, depth errors as a fraction of the depth."""
-
-    pose_slow: float = 0.0
-    pose_jitter: float = 0.0
-    orient_slow: float = 0.0
-    orient_jitter: float = 0.0
-    betas_std: float = 0.0
-    depth_slow: float = 0.0
-    depth_jitter: float = 0.0
-    lateral_slow_m: float = 0.0
-    lateral_jitter_m: float = 0.0
-    occlusion_gain: float = 0.0
-    gross: Episodes = Episodes()
-    gross_rot: float = 0.0        # [rad] global orientation offset during a gross failure
-    gross_pose: float = 0.0       # [rad] per-joint axis-angle std during a gross failure
-    gross_trans_m: float = 0.0    # [m] wrist offset during a gross failure
-    missed: Episodes = Episodes()
-    event_occlusion_gain: float = 0.0
-    fill: str = "hold"
-
-    def __post_init__(self) -> None:
-        _check_nonneg(self)
-        if self.fill not in ("hold", "interpolate"):
-            raise ValidationError(f"HandNoise.fill: got {self.fill!r}, expected 'hold' or 'interpolate'")
-
-
-@dataclass(frozen=True)
-class ObjectNoise:
-    """Object error model. Angles [rad] per axis-angle component (body frame)."""
-
-    rot_slow: float = 0.0
-    rot_jitter: float = 0.0
-    sym_axis_gain: float = 1.0
-    depth_slow: float = 0.0
-    depth_jitter: float = 0.0
-    lateral_slow_m: float = 0.0
-    lateral_jitter_m: float = 0.0
-    occlusion_gain: float = 0.0
-    difficulty_std: float = 0.0   # log-std of a slow multiplicative factor on all object errors (heavy tails)
-    flips: Episodes = Episodes()
-    gross: Episodes = Episodes()
-    gross_rot: float = 0.0
-    gross_trans_m: float = 0.0
-    missed: Episodes = Episodes()
-    event_occlusion_gain: float = 0.0
-    fill: str = "interpolate"
-
-    def __post_init__(self) -> None:
-        _check_nonneg(self)
-        if self.fill not in ("hold", "interpolate"):
-            raise ValidationError(f"ObjectNoise.fill: got {self.fill!r}, expected 'hold' or 'interpolate'")
-
-
-@dataclass(frozen=True)
-class EstimatorProfile:
-    """A named error profile: hand and object noise, time constant of the slow error [s]."""
-
-    name: str
-    hand: HandNoise = HandNoise()
-    obj: ObjectNoise = ObjectNoise()
-    time_constant_s: float = 0.7
-
-    def __post_init__(self) -> None:
-        if not (np.isfinite(self.time_constant_s) and self.time_constant_s > 0):
-            raise ValidationError(f"EstimatorProfile.time_constant_s: must be > 0 s, got {self.time_constant_s}")
-
-    @property
-    def is_identity(self) -> bool:
-        return self.hand == HandNoise() and self.obj == ObjectNoise()
-
-
-PROFILES: Mapping[str, EstimatorProfile] = {
-    # WiLoR + FoundationPose on DexYCB (third-person, static cameras).
-    "dexycb": EstimatorProfile(
-        "dexycb",
-        hand=HandNoise(pose_slow=0.082, pose_jitter=0.010, orient_slow=0.055, orient_jitter=0.004, betas_std=0.5,
-                       depth_slow=0.04, depth_jitter=0.002, lateral_slow_m=0.006, lateral_jitter_m=0.0006,
-                       occlusion_gain=0.6, gross=Episodes(0.004, 3.0, 8), gross_rot=0.6, gross_pose=0.3,
-                       gross_trans_m=0.03, missed=Episodes(0.005, 3.0, 10), event_occlusion_gain=3.0, fill="hold"),
-        obj=ObjectNoise(rot_slow=0.10, rot_jitter=0.01, sym_axis_gain=3.0, depth_slow=0.07, depth_jitter=0.003,
-                        lateral_slow_m=0.008, lateral_jitter_m=0.001, occlusion_gain=0.8,
-                        flips=Episodes(0.005, 15.0, 45), gross=Episodes(0.003, 4.0, 10), gross_rot=0.8,
-                        gross_trans_m=0.06, missed=Episodes(0.003, 3.0, 10), event_occlusion_gain=3.0),
-        time_constant_s=0.7),
-    # WiLoR + FoundationPose on HOT3D (egocentric, moving camera): larger depth and rotation errors, more jitter.
-    "hot3d": EstimatorProfile(
-        "hot3d",
-        hand=HandNoise(pose_slow=0.095, pose_jitter=0.017, orient_slow=0.14, orient_jitter=0.01, betas_std=0.8,
-                       depth_slow=0.2, depth_jitter=0.0045, lateral_slow_m=0.02, lateral_jitter_m=0.002,
-                       occlusion_gain=0.6, gross=Episodes(0.008, 3.0, 8), gross_rot=0.8, gross_pose=0.4,
-                       gross_trans_m=0.06, missed=Episodes(0.01, 4.0, 12), event_occlusion_gain=3.0, fill="hold"),
-        obj=ObjectNoise(rot_slow=0.055, rot_jitter=0.02, sym_axis_gain=4.0, depth_slow=0.13, depth_jitter=0.006,
-                        lateral_slow_m=0.02, lateral_jitter_m=0.002, occlusion_gain=0.8, difficulty_std=0.9,
-                        flips=Episodes(0.01, 20.0, 60), gross=Episodes(0.006, 5.0, 12), gross_rot=1.0,
-                        gross_trans_m=0.1, missed=Episodes(0.008, 4.0, 12), event_occlusion_gain=3.0),
-        time_constant_s=0.8),
-    "gt": EstimatorProfile("gt"),
-}
-
-
-def get_profile(name: str | EstimatorProfile) -> EstimatorProfile:
-    """A profile by name (`PROFILES`), or the profile itself."""
-    if isinstance(name, EstimatorProfile):
-        return name
-    if name not in PROFILES:
-        raise ValidationError(f"estimator profile {name!r} unknown; expected one of {sorted(PROFILES)}")
-    return PROFILES[name]
-
-
-# ------------------------------------------------------------------------------------------------ noise pieces
-def _rng(seed: int, clip_id: str, channel: int) -> np.random.Generator:
-    return np.random.default_rng([int(seed), zlib.crc32(clip_id.encode()), channel])
-
-
-def smooth_noise(rng: np.random.Generator, T: int, D: int, tau_frames: float) -> np.ndarray:
-    """(T, D) unit-variance slow noise: white noise through two cascaded causal AR(1) filters with pole
-    phi = exp(-1 / tau_frames), after a burn-in of 10 tau. Frame t depends only on draws 0..burn+t (not on T)."""
-    phi = float(np.exp(-1.0 / tau_frames))
-    burn = int(np.ceil(10 * tau_frames))
-    e = rng.standard_normal((burn + T, D))
-    x = lfilter([1.0], [1.0, -phi], e, axis=0)
-    x = lfilter([1.0], [1.0, -phi], x, axis=0)
-    # var of the cascade's output for unit white input: (1 + phi^2) / (1 - phi^2)^3
-    x *= np.sqrt((1 - phi**2) ** 3 / (1 + phi**2))
-    return x[burn:]
-
-
-def _episodes(rng: np.random.Generator, ep: Episodes, occ: np.ndarray, gain: float) -> np.ndarray:
-    """(T,) int: index of the episode start covering each frame (latest start), -1 outside episodes."""
-    T = occ.shape[0]
-    u, v = rng.random((T, 2)).T                        # one row per frame: the draws of frame t do not depend on T
-    p = 1.0 / ep.mean_frames
-    length = np.ones(T, int) if p >= 1 else np.ceil(np.log1p(-v) / np.log1p(-p)).astype(int)   # geometric
-    length = np.clip(length, 1, ep.max_frames)
-    start = u < ep.rate * (1.0 + gain * occ)
-    out = np.full(T, -1)
-    for s in np.flatnonzero(start):
-        out[s:s + length[s]] = s
-    return out
-
-
-def _ray_frames(points: np.ndarray, cam_centre: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Unit ray (T, 3) from the camera centre to `points` (T, 3), its depth (T,), and two lateral units (T, 2, 3)."""
-    d = points - cam_centre
-    depth = np.linalg.norm(d, axis=-1)
-    ray = d / np.maximum(depth, 1e-9)[:, None]
-    helper = np.where(np.abs(ray[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
-    a = np.cross(ray, helper)
-    a /= np.linalg.norm(a, axis=-1, keepdims=True)
-    b = np.cross(ray, a)
-    return ray, depth, np.stack([a, b], axis=1)
-
-
-def _exp(aa: np.ndarray) -> np.ndarray:
-    return Rotation.from_rotvec(aa.reshape(-1, 3)).as_matrix().reshape(aa.shape[:-1] + (3, 3))
+_exp = exp_so3
 
 
 def _fill_gaps(valid: np.ndarray, R: np.ndarray, x: np.ndarray, mode: str) -> tuple[np.ndarray, np.ndarray]:
@@ -262,14 +80,6 @@ def _fill_gaps(valid: np.ndarray, R: np.ndarray, x: np.ndarray, mode: str) -> tu
     keep = valid
     return np.where(keep[:, None, None, None], R, R_out), np.where(keep[:, None, None], x, x_out)
 
-
-def symmetry_axis(object_name: str) -> np.ndarray:
-    """(3,) unit axis, object frame, about which the rotation error and flips concentrate: the catalog's symmetry
-    axis (z for revolution objects and boxes, y for flat flipping objects), else the longest extent's axis."""
-    from dhoi_bench.core.world.objects import SYM_FLIP, SYM_NONE, get_spec
-    spec = get_spec(object_name)
-    k = 1 if spec.symmetry == SYM_FLIP else 2 if spec.symmetry != SYM_NONE else int(np.argmax(spec.dims_m))
-    return np.eye(3)[k]
 
 
 # ------------------------------------------------------------------------------------------------ occlusion
@@ -314,6 +124,10 @@ def occlusion_fractions(traj: HOITrajectory, layer, object_mesh, width: int | No
                 occ[t, k] = 1.0 - float((vis[k] & sil).sum()) / n
     return occ[:, 0], occ[:, 1]
 
+def hand_size(rest_joints: np.ndarray) -> float:
+    """Size [m] of a hand: RMS distance of its rest joints (16, 3) from the wrist (joint 0)."""
+    return float(np.sqrt(((rest_joints[1:] - rest_joints[0]) ** 2).sum(-1).mean()))
+
 
 # ------------------------------------------------------------------------------------------------ estimators
 @runtime_checkable
@@ -341,12 +155,12 @@ def iter_estimates(source: EstimatorSource, clips: Iterable[Any]) -> Iterator[HO
 
 
 class SimulatedEstimator:
-    """Ground truth corrupted by the noise model of the module docstring.
+    """Ground truth corrupted by the error model of `estimator_profiles` (see the module docstrings).
 
     Args:
         profile: an `EstimatorProfile` or a name in `PROFILES`.
         seed: combined with each clip id (crc32) into the per-clip random streams.
-        hand_layers: optional {"right": ManoLayer, "left": ManoLayer} (J0 for the wrist, occlusion renders);
+        hand_layers: optional {"right": ManoLayer, "left": ManoLayer} (float64; keypoints, occlusion renders);
             None = the bundled hand, built on first use.
     """
 
@@ -355,6 +169,7 @@ class SimulatedEstimator:
         self.seed = int(seed)
         self.name = f"simulated_{self.profile.name}"
         self._layers = dict(hand_layers or {})
+        self._size_dirs: dict[str, np.ndarray] = {}
 
     def layer(self, side: str):
         if side not in self._layers:
@@ -362,10 +177,19 @@ class SimulatedEstimator:
             self._layers[side] = ManoLayer(load_mano(None, side=side)).double()
         return self._layers[side]
 
-    def _j0(self, betas: np.ndarray, side: str) -> np.ndarray:
+    def size_direction(self, side: str) -> np.ndarray:
+        """(10,) unit direction in MANO shape space along which the hand's size (`hand_size`) grows fastest, at
+        betas = 0 (central differences)."""
+        if side not in self._size_dirs:
+            e = 1e-3 * np.eye(10)
+            g = np.array([hand_size(self._rest(e[k], side)) - hand_size(self._rest(-e[k], side)) for k in range(10)])
+            self._size_dirs[side] = g / np.linalg.norm(g)
+        return self._size_dirs[side]
+
+    def _rest(self, betas: np.ndarray, side: str) -> np.ndarray:
         import torch
         with torch.no_grad():
-            return self.layer(side).rest_joints(torch.as_tensor(betas, dtype=torch.float64)).numpy()[0]
+            return self.layer(side).rest_joints(torch.as_tensor(betas, dtype=torch.float64)).double().numpy()
 
     # ---------------------------------------------------------------------------------------------
     def occlusion(self, clip: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -391,7 +215,7 @@ class SimulatedEstimator:
         T = gt.num_frames
         p = self.profile
         uses_occ = any(v > 0 for v in (p.hand.occlusion_gain, p.hand.event_occlusion_gain, p.obj.occlusion_gain,
-                                       p.obj.event_occlusion_gain))
+                                       p.obj.event_occlusion_gain, p.obj.occlusion_depth_bias))
         if uses_occ and (hand_occlusion is None or object_occlusion is None):
             h, o = self.occlusion(clip)
             hand_occlusion = h if hand_occlusion is None else hand_occlusion
@@ -399,10 +223,10 @@ class SimulatedEstimator:
         occ_h = self._occ("hand_occlusion", hand_occlusion, T)
         occ_o = self._occ("object_occlusion", object_occlusion, T)
         tau = p.time_constant_s * gt.fps
-        cam = np.zeros(3) if gt.T_world_cam is None or gt.frame == "camera" else gt.T_world_cam[:3, 3]
-        rng = lambda k: _rng(self.seed, gt.clip_id, k)  # noqa: E731
+        cam = camera_of(gt)
+        rng = lambda k: stream(self.seed, gt.clip_id, k)  # noqa: E731
         R_h, trans, betas, valid_h = self._hand(gt, occ_h, tau, cam, rng)
-        R_o, t_o, valid_o = self._object(gt, occ_o, tau, cam, rng)
+        R_o, t_o, valid_o = self._object(gt, occ_o, tau, cam, rng, getattr(clip, "root", None))
         return gt.replace(hand_rotmats=R_h, hand_trans=trans, betas=betas, obj_rotmat=R_o, obj_trans=t_o,
                           contact=None, valid=valid_h & valid_o)
 
@@ -419,18 +243,33 @@ class SimulatedEstimator:
             raise ValidationError(f"{name}: values must be in [0, 1], got range [{occ.min()}, {occ.max()}]")
         return occ
 
-    def _hand(self, gt: HOITrajectory, occ: np.ndarray, tau: float, cam: np.ndarray, rng):
+    def hand_posterior(self, gt: HOITrajectory, occ: np.ndarray):
+        """(HandGeometry, PosteriorShape) of the hand error of `gt` under occlusion occ (T,)."""
+        n = self.profile.hand
+        layer = self.layer(gt.side)
+        geo = hand_geometry(layer, gt)
+        J = hand_image_jacobian(geo, *camera_of(gt))
+        prior = np.r_[np.full(3, n.orient_prior), np.full(45, n.pose_prior)]
+        return geo, posterior(J, n.keypoint_px * (1.0 + n.occlusion_gain * occ), prior)
+
+    def _hand(self, gt: HOITrajectory, occ: np.ndarray, tau: float, cam, rng):
         n, T = self.profile.hand, gt.num_frames
-        scale = (1.0 + n.occlusion_gain * occ)[:, None]
-        pose = n.pose_slow * smooth_noise(rng(1), T, 45, tau) + n.pose_jitter * rng(2).standard_normal((T, 45))
-        orient = n.orient_slow * smooth_noise(rng(3), T, 3, tau) + n.orient_jitter * rng(4).standard_normal((T, 3))
-        delta = np.concatenate([orient, pose], axis=1) * scale                       # (T, 48)
-        depth_e = n.depth_slow * smooth_noise(rng(5), T, 1, tau) + n.depth_jitter * rng(6).standard_normal((T, 1))
-        lat_e = (n.lateral_slow_m * smooth_noise(rng(7), T, 2, tau)
-                 + n.lateral_jitter_m * rng(8).standard_normal((T, 2)))
-        betas = gt.betas + n.betas_std * rng(9).standard_normal(10)
+        R_cam, centre = cam
+        layer = self.layer(gt.side)
+        R = gt.hand_rotmats
+        if n.orient_prior > 0 or n.pose_prior > 0:
+            _, post = self.hand_posterior(gt, occ)
+            z = smooth_noise(rng(1), T, 48, tau) + n.jitter * rng(2).standard_normal((T, 48))
+            delta = np.einsum("tpq,tq->tp", post.S, z)
+            if n.mean_shrink > 0:
+                mean = exp_so3(layer.hands_mean.double().numpy().reshape(15, 3))
+                d = Rotation.from_matrix((R[:, 1:] @ np.swapaxes(mean, -1, -2)).reshape(-1, 3, 3)).as_rotvec()
+                d = np.concatenate([np.zeros((T, 3)), d.reshape(T, 45)], axis=1)   # offset from the mean pose
+                delta -= n.mean_shrink * np.einsum("tpq,tq->tp", post.prior_weight, d)
+        else:
+            delta = np.zeros((T, 48))
         # gross failures: constant offsets per episode (drawn per possible start frame, GT-independent)
-        ep = _episodes(rng(10), n.gross, occ, n.event_occlusion_gain)
+        ep = episodes(rng(10), n.gross, occ, n.event_occlusion_gain)
         g = rng(11).standard_normal((T, 51))              # per frame: axis (3), pose (45), direction (3)
         g_axis, g_pose, g_dir = g[:, :3], g[:, 3:48], g[:, 48:]
         g_axis /= np.linalg.norm(g_axis, axis=1, keepdims=True)
@@ -439,41 +278,81 @@ class SimulatedEstimator:
         s = np.where(on, ep, 0)
         delta[on, :3] += n.gross_rot * g_axis[s[on]]
         delta[on, 3:] += n.gross_pose * g_pose[s[on]]
-        R = _exp(delta.reshape(T, 16, 3)) @ gt.hand_rotmats
-        wrist = self._j0(gt.betas, gt.side) + gt.hand_trans
-        ray, depth, lat = _ray_frames(wrist, cam)
-        wrist = wrist + scale * (depth[:, None] * depth_e * ray + np.einsum("tk,tkc->tc", lat_e, lat))
+        R = exp_so3(delta.reshape(T, 16, 3)) @ R
+        # wrist: size-coupled depth along the ray, lateral error in px at the wrist's depth
+        b = rng(9).standard_normal(11)
+        betas = gt.betas + n.size_std * b[0] * self.size_direction(gt.side) + n.betas_std * b[1:]
+        rest_gt, rest_est = self._rest(gt.betas, gt.side), self._rest(betas, gt.side)
+        rho = hand_size(rest_est) / hand_size(rest_gt)
+        scale = 1.0 + n.occlusion_gain * occ
+        wrist = rest_gt[0] + gt.hand_trans
+        ray, depth, lat = ray_frames((wrist - centre) @ R_cam.T)
+        log_d = scale * (n.depth_slow * smooth_noise(rng(5), T, 1, tau)[:, 0]
+                         + n.depth_jitter * rng(6).standard_normal(T))
+        px = scale[:, None] * (n.root_px_slow * smooth_noise(rng(7), T, 2, tau)
+                               + n.root_px_jitter * rng(8).standard_normal((T, 2)))
+        z_est = rho * depth * np.exp(log_d)
+        w_cam = z_est[:, None] * ray + (z_est / REFERENCE_FOCAL_PX)[:, None] * np.einsum("tk,tkc->tc", px, lat)
+        wrist = w_cam @ R_cam + centre
         wrist[on] += n.gross_trans_m * g_dir[s[on]]
-        trans = wrist - self._j0(betas, gt.side)
-        valid = _episodes(rng(12), n.missed, occ, n.event_occlusion_gain) < 0
+        trans = wrist - rest_est[0]
+        valid = episodes(rng(12), n.missed, occ, n.event_occlusion_gain) < 0
         R, trans = _fill_gaps(valid, R, trans[:, None], n.fill)
         return R, trans[:, 0], betas, valid
 
-    def _object(self, gt: HOITrajectory, occ: np.ndarray, tau: float, cam: np.ndarray, rng):
+    def object_posterior(self, gt: HOITrajectory, occ: np.ndarray, root=None):
+        """The object's rotation / lateral error shape: (PosteriorShape over [omega (3), lateral (2)],
+        lateral units (T, 2, 3) trajectory frame, visibility (T, N)) of `gt` under occlusion occ (T,)."""
+        n = self.profile.obj
+        pts, nrm, _ = object_surface(gt.object_name, root)
+        R_cam, centre = camera_of(gt)
+        J, vis = object_image_jacobian(gt.obj_rotmat, gt.obj_trans, pts, nrm, R_cam, centre)
+        axis = continuous_symmetry_axis(gt.object_name)
+        if axis is not None:       # about a continuous symmetry axis only texture is evidence
+            a = gt.obj_rotmat @ axis                                       # (T, 3) trajectory frame
+            keep = np.eye(3) - (1.0 - n.sym_texture) * a[:, :, None] * a[:, None, :]
+            J = np.concatenate([J[..., :3] @ keep, J[..., 3:]], axis=-1)
+        lat = ray_frames((gt.obj_trans - centre) @ R_cam.T)[2] @ R_cam     # (T, 2, 3) trajectory frame
+        J = np.concatenate([J[..., :3], J[..., 3:] @ np.swapaxes(lat, -1, -2)], axis=-1)   # (T, 2N, 5)
+        w = vis * (n.points / np.maximum(vis.sum(1, keepdims=True), 1))
+        prior = np.r_[np.full(3, n.rot_prior), np.full(2, n.lateral_prior)]
+        sigma = n.point_px * (1.0 + n.occlusion_gain * occ)
+        return posterior(J, sigma, prior, np.repeat(w, 2, axis=1)), lat, vis
+
+    def _object(self, gt: HOITrajectory, occ: np.ndarray, tau: float, cam, rng, root=None):
         n, T = self.profile.obj, gt.num_frames
-        scale = (1.0 + n.occlusion_gain * occ)[:, None] * np.exp(n.difficulty_std * smooth_noise(rng(31), T, 1, tau))
-        axis = symmetry_axis(gt.object_name)
-        gain = np.ones(3) + (n.sym_axis_gain - 1.0) * axis
-        delta = (n.rot_slow * smooth_noise(rng(21), T, 3, tau)
-                 + n.rot_jitter * rng(22).standard_normal((T, 3))) * gain * scale
-        depth_e = n.depth_slow * smooth_noise(rng(23), T, 1, tau) + n.depth_jitter * rng(24).standard_normal((T, 1))
-        lat_e = (n.lateral_slow_m * smooth_noise(rng(25), T, 2, tau)
-                 + n.lateral_jitter_m * rng(26).standard_normal((T, 2)))
-        ep = _episodes(rng(27), n.gross, occ, n.event_occlusion_gain)
+        R_cam, centre = cam
+        rot, dpos = np.zeros((T, 3)), np.zeros((T, 3))
+        if n.rot_prior > 0 or n.lateral_prior > 0:
+            post, lat, _ = self.object_posterior(gt, occ, root)
+            z = smooth_noise(rng(21), T, 5, tau) + n.jitter * rng(22).standard_normal((T, 5))
+            delta = np.einsum("tpq,tq->tp", post.S, z)
+            rot, dpos = delta[:, :3], np.einsum("tk,tkc->tc", delta[:, 3:], lat)
+        # depth from the template's apparent size: dz / z = size error [px] / image diameter f D / z [px]
+        ray, depth, _ = ray_frames((gt.obj_trans - centre) @ R_cam.T)
+        size_err = (1.0 + n.occlusion_gain * occ) * (n.size_px_slow * smooth_noise(rng(23), T, 1, tau)[:, 0]
+                                                     + n.size_px_jitter * rng(24).standard_normal(T))
+        log_z = size_err * depth / (REFERENCE_FOCAL_PX * object_surface(gt.object_name, root)[2])
+        dz = depth * np.expm1(log_z + n.occlusion_depth_bias * occ)
+        dpos = dpos + (dz[:, None] * ray) @ R_cam
+        ep = episodes(rng(27), n.gross, occ, n.event_occlusion_gain)
         g = rng(28).standard_normal((T, 6))
         g_rot, g_dir = g[:, :3], g[:, 3:]
         g_rot /= np.linalg.norm(g_rot, axis=1, keepdims=True)
         g_dir /= np.linalg.norm(g_dir, axis=1, keepdims=True)
         on = ep >= 0
         s = np.where(on, ep, 0)
-        delta[on] += n.gross_rot * g_rot[s[on]]
-        flip = _episodes(rng(29), n.flips, occ, n.event_occlusion_gain) >= 0
-        F = np.where(flip[:, None, None], _exp(np.pi * axis[None]), np.eye(3)[None])
-        R = gt.obj_rotmat @ F @ _exp(delta)
-        ray, depth, lat = _ray_frames(gt.obj_trans, cam)
-        t = gt.obj_trans + scale * (depth[:, None] * depth_e * ray + np.einsum("tk,tkc->tc", lat_e, lat))
-        t[on] += n.gross_trans_m * g_dir[s[on]]
-        valid = _episodes(rng(30), n.missed, occ, n.event_occlusion_gain) < 0
+        rot[on] += n.gross_rot * g_rot[s[on]]
+        dpos[on] += n.gross_trans_m * g_dir[s[on]]
+        F = np.broadcast_to(np.eye(3), (T, 3, 3)).copy()
+        group = symmetry_rotations(gt.object_name)
+        if len(group):
+            flip = episodes(rng(29), n.flips, occ, n.event_occlusion_gain)
+            pick = rng(32).integers(0, len(group), T)
+            F[flip >= 0] = group[pick[flip[flip >= 0]]]
+        R = exp_so3(rot) @ gt.obj_rotmat @ F
+        t = gt.obj_trans + dpos
+        valid = episodes(rng(30), n.missed, occ, n.event_occlusion_gain) < 0
         R, t = _fill_gaps(valid, R[:, None], t[:, None], n.fill)
         return R[:, 0], t[:, 0], valid
 
