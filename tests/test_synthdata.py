@@ -152,8 +152,9 @@ def test_a_root_resumes_only_under_its_configuration(tmp_path, capsys):
 @pytest.mark.slow
 def test_sigint_stops_within_seconds_leaving_complete_sequences(tmp_path):
     root = tmp_path / "d"
-    cmd = [sys.executable, "-m", "dhoi_bench.cli", "data", "synth", "--out", str(root), "--subjects", "1",
-           "--sequences", "15", "--cameras", "1", "--width", "64", "--height", "48", "--workers", "2"]
+    # 30 sequences at 128x96: far more work than the time to the first recorded one, so SIGINT lands mid-run
+    cmd = [sys.executable, "-m", "dhoi_bench.cli", "data", "synth", "--out", str(root), "--subjects", "2",
+           "--sequences", "15", "--cameras", "1", "--width", "128", "--height", "96", "--workers", "2"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "OMP_NUM_THREADS": "1"})
     manifest = root / "manifest.json"
@@ -170,8 +171,8 @@ def test_sigint_stops_within_seconds_leaving_complete_sequences(tmp_path):
     assert time.monotonic() - sent < 10
     assert proc.returncode == 130
     recorded = json.loads(manifest.read_text())["sequences"]
-    assert 1 <= len(recorded) < 15
-    assert err.strip().splitlines()[-1] == (f"dhoi-bench: interrupted: {len(recorded)} of 15 sequences complete; "
+    assert 1 <= len(recorded) < 30
+    assert err.strip().splitlines()[-1] == (f"dhoi-bench: interrupted: {len(recorded)} of 30 sequences complete; "
                                             "rerun the same command to resume")
     assert all(_complete(root, k) for k in recorded)
     assert not list(root.rglob("*.tmp"))
