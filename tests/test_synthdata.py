@@ -155,8 +155,11 @@ def test_sigint_stops_within_seconds_leaving_complete_sequences(tmp_path):
     # 30 sequences at 128x96: far more work than the time to the first recorded one, so SIGINT lands mid-run
     cmd = [sys.executable, "-m", "dhoi_bench.cli", "data", "synth", "--out", str(root), "--subjects", "2",
            "--sequences", "15", "--cameras", "1", "--width", "128", "--height", "96", "--workers", "2"]
+    # A shell without job control starts background jobs with SIGINT ignored, and Python then never raises
+    # KeyboardInterrupt: give the child the default disposition, as a terminal's foreground job has.
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+                            env={**os.environ, "OMP_NUM_THREADS": "1"},
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     manifest = root / "manifest.json"
     deadline = time.monotonic() + 240
     while not (manifest.is_file() and json.loads(manifest.read_text()).get("sequences")):
@@ -172,8 +175,7 @@ def test_sigint_stops_within_seconds_leaving_complete_sequences(tmp_path):
     assert proc.returncode == 130
     recorded = json.loads(manifest.read_text())["sequences"]
     assert 1 <= len(recorded) < 30, len(recorded)  # the queued sequences were dropped, not finished
-    # Measured: 1.3-6 s when run alone; 14.5-29.6 s inside the whole suite in fresh-clone runs (cause not found).
-    assert stopped_s < 30, stopped_s
+    assert stopped_s < 10, stopped_s
     assert err.strip().splitlines()[-1] == (f"dhoi-bench: interrupted: {len(recorded)} of 30 sequences complete; "
                                             "rerun the same command to resume")
     assert all(_complete(root, k) for k in recorded)
