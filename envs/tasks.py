@@ -47,6 +47,8 @@ TASKS: dict[str, str] = {
     "relocate_master_chef_can": "002_master_chef_can",
 }
 TASK_NAMES: tuple[str, ...] = tuple(TASKS)
+#: Bumped when the synthetic grasp generator changes, so cached default references are rebuilt (2: opposed thumb).
+SYNTH_REFERENCE_VERSION = 2
 
 
 def gym_id(task: str) -> str:
@@ -110,21 +112,15 @@ def _collision_parts(mesh, object_name: str, cache_dir: str | Path | None) -> li
     return convex_decomposition(mesh, object_name, CoacdConfig(), cache_dir)
 
 
-def synth_reference(task: str, cache_dir: str | Path | None = None, config: RetargetConfig = RetargetConfig()) -> RobotReference:
-    """The default (held-out synthetic) reference of `task`, built once and cached on disk."""
+def synth_clip(task: str):
+    """The held-out synthetic ground-truth clip of `task` (see the module docstring) as a world-frame
+    `HOITrajectory`."""
+    from dhoi_bench.core.hand.mano import ManoLayer, load_mano
     from dhoi_bench.core.world.synth import SynthConfig, make_camera_rig, make_sequence
 
     object_name = _check_task(task)
     cfg = SynthConfig()
     subject, index = synth_test_slot(object_name)
-    key = hashlib.sha256(json.dumps([asdict(cfg), subject, index, object_name, config.hash()], default=str).encode()).hexdigest()[:16]
-    path = _cache_root(cache_dir) / "references" / f"{task}-{key}.npz"
-    if path.is_file():
-        return RobotReference.load(path)
-    from dhoi_bench.core.hand.mano import ManoLayer, load_mano
-    from dhoi_bench.core.world.objects import load_object
-    from dhoi_bench.retarget.reference import retarget_hoi_trajectory
-
     layers: dict = {}
 
     def layer_for(side: str):
@@ -133,10 +129,34 @@ def synth_reference(task: str, cache_dir: str | Path | None = None, config: Reta
         return layers[side]
 
     cams = make_camera_rig(cfg, np.random.default_rng([cfg.seed, 7]))
-    seq = make_sequence(cfg, layer_for, subject, index, object_name, cams)
+    return _to_hoi(make_sequence(cfg, layer_for, subject, index, object_name, cams))
+
+
+def retarget_clip(task: str, traj, cache_dir: str | Path | None = None, config: RetargetConfig = RetargetConfig(),
+                  source: str = "synth-test") -> RobotReference:
+    """`retarget_hoi_trajectory` of a clip of the task's object, with contacts on the scene's collision geometry."""
+    from dhoi_bench.core.world.objects import load_object
+    from dhoi_bench.retarget.reference import retarget_hoi_trajectory
+
+    object_name = _check_task(task)
     mesh = load_object(object_name)
-    ref = retarget_hoi_trajectory(_to_hoi(seq), mesh, config, source="synth-test",
-                                  collision_parts=_collision_parts(mesh, object_name, cache_dir))
+    return retarget_hoi_trajectory(traj, mesh, config, source=source,
+                                   collision_parts=_collision_parts(mesh, object_name, cache_dir))
+
+
+def synth_reference(task: str, cache_dir: str | Path | None = None, config: RetargetConfig = RetargetConfig()) -> RobotReference:
+    """The default (held-out synthetic) reference of `task`, built once and cached on disk."""
+    from dhoi_bench.core.world.synth import SynthConfig
+
+    object_name = _check_task(task)
+    cfg = SynthConfig()
+    subject, index = synth_test_slot(object_name)
+    key = hashlib.sha256(json.dumps([asdict(cfg), subject, index, object_name, config.hash(), SYNTH_REFERENCE_VERSION],
+                                    default=str).encode()).hexdigest()[:16]
+    path = _cache_root(cache_dir) / "references" / f"{task}-{key}.npz"
+    if path.is_file():
+        return RobotReference.load(path)
+    ref = retarget_clip(task, synth_clip(task), cache_dir, config)
     _save_atomic(ref, path)
     return ref
 

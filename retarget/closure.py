@@ -17,7 +17,10 @@ in the object, and shoves it over (`shared/reference/relocate_tasks.md`, prototy
    and the fingers' proximal and middle ones by at least `link_clearance`;
 4. the reference (`staged_closure`): the finger joints hold the pre-shape up to g - K, move linearly, all
    together (thumb included), from the pre-shape to the completed grasp over the K frames up to g, and after
-   g follow the retargeted human fingers plus the completion's offset; the arm and wrist are never changed.
+   g follow the retargeted human fingers plus the completion's offset; the arm and wrist are never changed;
+5. after g, any frame with a phalanx deeper than half the contact targets' depth (`contact_depth` / 2, 1 mm)
+   has its fingers moved out to that depth (`limit_penetration`): while the object is carried the IK's
+   frame-to-frame wobble would otherwise press them 3-14 mm in (the clamp's little finger: 14.2 mm).
 Steps 2 and 3 are one fingers-only solve (`solve_clearances`): Gauss-Newton on the phalanges' clearances
 (distance of each capsule to the surface, from a dense sampling of the mesh, `SurfaceSampler`), damped least
 squares, at most 0.2 rad per iteration; the coupling tendons stay exact by construction (J0 = ratio J1 is not
@@ -277,3 +280,24 @@ def staged_closure(
     offset = q_grasp[fingers] - qpos[grasp, fingers]
     q[grasp:, fingers] = np.clip(qpos[grasp:, fingers] + offset, ranges[fingers, 0], ranges[fingers, 1])
     return q, start
+
+
+def limit_penetration(
+    model: mujoco.MjModel, qpos: np.ndarray, object_pose: np.ndarray, surface: SurfaceSampler, frames: range,
+    floor: float, config: ClosureConfig = ClosureConfig(),
+) -> np.ndarray:
+    """(T, J) `qpos` with the fingers of every frame in `frames` where a phalanx is deeper than `floor` [m]
+    (negative: inside) moved out to it by a fingers-only solve (`solve_clearances`, lower bound `floor` on every
+    phalanx of `CLEARANCE_GEOMS`, no upper bound); other frames and the arm and wrist are unchanged.
+
+    After the grasp frame the fingers are the retargeted human ones plus the completion's offset while the arm
+    follows the human wrist, so the IK's frame-to-frame wobble of a few mm drives phalanges deeper than the
+    grasp's contact targets (3-4 mm on the built-in box grasps without this step).
+    """
+    q = np.array(qpos, dtype=np.float64, copy=True)
+    low = np.full(len(CLEARANCE_GEOMS), floor)
+    high = np.full(len(CLEARANCE_GEOMS), np.inf)
+    for t in frames:
+        if clearances_of(model, q[t], object_pose[t], surface).min() < floor:
+            q[t], _ = solve_clearances(model, q[t], object_pose[t], surface, low, high, config)
+    return q

@@ -26,7 +26,7 @@ from dhoi_bench.core.errors import FormatError, MissingFileError, ShapeError, Va
 import dhoi_bench.retarget.constants as C
 from dhoi_bench.retarget.adroit import forward_sites, hand_model, hand_object_model, joint_ranges, site_ids
 from dhoi_bench.retarget.closure import (
-    ClosureConfig, SurfaceSampler, complete_grasp, grasp_step, preshape, staged_closure,
+    ClosureConfig, SurfaceSampler, complete_grasp, limit_penetration, grasp_step, preshape, staged_closure,
 )
 from dhoi_bench.retarget.ik import IKConfig, solve_ik
 from dhoi_bench.retarget.realizability import Realizability, realizability
@@ -41,7 +41,7 @@ READABLE_VERSIONS = (1, 2)
 #: part of `RetargetConfig.hash`, so references cached by an older pipeline are never reused.
 #: 2: floating-base ranges widened (`constants.ARM_RANGES`), coupling tendons in the IK, yaw from the forearm,
 #: staged closure (issue 12).
-PIPELINE_VERSION = 2
+PIPELINE_VERSION = 3
 
 
 @dataclass(frozen=True)
@@ -315,6 +315,7 @@ def retarget_trajectory(
             q_close, _, _ = complete_grasp(model, q_close, pose_table[grasp], surface, cc)
         q_pre, _ = preshape(model, q_close, pose_table[grasp], surface, cc)
         qpos, closure_start = staged_closure(qpos, q_pre, q_close, grasp, cc.closure_steps, joint_ranges(model))
+        qpos = limit_penetration(model, qpos, pose_table, surface, range(grasp + 1, qpos.shape[0]), cc.contact_depth / 2, cc)
         contact, pregrasp = _contacts(qpos, pose_table, hulls, config.contact_distance, ho)
     robot_kp = forward_sites(model, qpos, site_ids(model, C.ROBOT_KEYPOINT_SITES))
     tip_sites = tuple(s for s in C.TIP_SITES if s in targets.sites)

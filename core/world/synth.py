@@ -17,6 +17,7 @@ with at least 20 sequences in a split every object appears in it.
 """
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from typing import Iterator
 
@@ -37,6 +38,10 @@ _MAX_FLEX = {"thumb": (0.45, 0.7, 1.1), "index": (1.4, 1.65, 1.15), "middle": (1
 OPEN_FLEX = 0.12
 CONTACT_STOP_M = 0.002   # a finger stops closing when any of its vertices is this close to object or table
 CONTACT_GATE_M = 0.005   # an anchor this close to the object surface counts as touching
+THUMB_OPPOSITION = 1.2   # [rad] thumb swing of the across-the-thin-side grasp
+MAX_OPPOSITION_COS = -0.5   # a side grasp's thumb and fingers press from opposite sides at least this much
+FLAT_HEIGHT_M = 0.05   # objects lower than this get the flat pinch (a top grasp with the thumb opposed)
+ELONGATED_ASPECT = 1.4   # footprints longer than this over their width get the across-the-thin-side grasp
 
 
 @dataclass(frozen=True)
@@ -115,6 +120,7 @@ class SurfaceSDF:
             pts, fid = trimesh.sample.sample_surface(mesh, n, seed=seed)
         self.points = np.asarray(pts)
         self.normals = np.asarray(mesh.face_normals)[fid]
+        self.centre_of_mass = np.asarray(mesh.center_mass, dtype=np.float64)
         # The same exact nearest neighbours (hence distances and signs) as scipy's default tree; this layout
         # answers these queries (hand vertices cm away from a densely sampled surface) about 2x faster.
         self.tree = cKDTree(self.points, leafsize=32, balanced_tree=False, compact_nodes=False)
@@ -156,18 +162,40 @@ class HandPoser:
         _, self.rest_axes = palm_frame(self.rest_joints, side)
         n_rest = self.rest_axes[:, 1]
         tips = rest_verts[self.anchor_ids[:5]]
-        self.axes = np.zeros((16, 3))
+        self.bones = np.zeros((16, 3))          # rest direction of the bone each finger joint moves
         for f, tip in zip(FINGERS, tips):
             chain = FINGER_JOINTS[f]
             children = [self.rest_joints[c] for c in chain[1:]] + [tip]
             for j, child in zip(chain, children):
-                a = np.cross(child - self.rest_joints[j], n_rest)
-                self.axes[j] = a / np.linalg.norm(a)
+                self.bones[j] = child - self.rest_joints[j]
+        self.axes = self._flex_axes(list(range(16)), n_rest)
         dominant = np.asarray(model.weights).argmax(axis=1)
         # The thumb's first link is the thenar part of the palm: it touches whenever the palm does, so only the
         # thumb's two distal links decide when the thumb stops closing.
         moving = {f: FINGER_JOINTS[f][1:] if f == "thumb" else FINGER_JOINTS[f] for f in FINGERS}
         self.finger_verts = {f: np.flatnonzero(np.isin(dominant, moving[f])) for f in FINGERS}
+        self.thumb_opposition = 0.0
+
+    def _flex_axes(self, joints: list[int], towards: np.ndarray) -> np.ndarray:
+        """(16, 3) unit flexion axes: joint j's bone turns towards `towards` (rest frame); zero elsewhere."""
+        axes = np.zeros((16, 3)) if not hasattr(self, "axes") else self.axes.copy()
+        for j in joints:
+            if np.any(self.bones[j]):
+                a = np.cross(self.bones[j], towards)
+                axes[j] = a / np.linalg.norm(a)
+        return axes
+
+    def opposed(self, angle: float) -> "HandPoser":
+        """This hand with the thumb opposed: its base swung by `angle` [rad] about the palm's across axis
+        (u x n), turning the thumb from the palm plane towards the palm normal, and its joints flexing towards the
+        fingertips' side (the palm's u in the swung frame) instead of the palm normal, so the closing thumb
+        presses the object from the side opposite the fingers."""
+        out = copy.copy(self)
+        out.thumb_opposition = float(angle)
+        if angle:
+            u, n = self.rest_axes[:, 0], self.rest_axes[:, 1]
+            out.axes = self._flex_axes(list(FINGER_JOINTS["thumb"]), np.cos(angle) * u - np.sin(angle) * n)
+        return out
 
     def local_rotations(self, flex: np.ndarray) -> np.ndarray:
         """flex (N, 5) or (N, 5, 3) in [0, 1] -> local rotations of joints 1..15 (N, 15, 3) axis-angle.
@@ -179,6 +207,10 @@ class HandPoser:
         for k, f in enumerate(FINGERS):
             for m, (j, angle) in enumerate(zip(FINGER_JOINTS[f], _MAX_FLEX[f])):
                 out[:, j] = flex[:, k, m:m + 1] * angle * self.axes[j]
+        if self.thumb_opposition:
+            base = FINGER_JOINTS["thumb"][0]
+            swing = Rotation.from_rotvec(self.thumb_opposition * self.rest_axes[:, 2])
+            out[:, base] = (swing * Rotation.from_rotvec(out[:, base])).as_rotvec()
         return out[:, 1:]
 
     def global_rotation(self, axes_world: np.ndarray) -> np.ndarray:
@@ -239,6 +271,7 @@ class Grasp:
     approach: np.ndarray   # (3,) unit palm normal in the world (towards the object)
     touching: np.ndarray   # (6,) bool, anchors within CONTACT_GATE_M of the object
     grasp_type: str
+    thumb_opposition: float = 0.0   # [rad], see `HandPoser.opposed`
 
 
 def _to_object(T_world_obj: np.ndarray, x_world: np.ndarray) -> np.ndarray:
@@ -362,6 +395,29 @@ def close_fingers(poser: HandPoser, sdf: SurfaceSDF, T_world_obj: np.ndarray, R_
     return curl(g)
 
 
+def footprint(sdf: SurfaceSDF, T_world_obj: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """The object's footprint on the table: long horizontal axis in the world (2,), aspect ratio (>= 1, std along
+    the long axis over std across it, of the surface samples) and width across the long axis [m]."""
+    xy = (sdf.points @ T_world_obj[:3, :3].T)[:, :2]
+    xy = xy - xy.mean(0)
+    evals, evecs = np.linalg.eigh(xy.T @ xy / len(xy))
+    return evecs[:, 1], float(np.sqrt(evals[1] / max(evals[0], 1e-12))), float(np.ptp(xy @ evecs[:, 0]))
+
+
+def opposition(sdf: SurfaceSDF, T_world_obj: np.ndarray, tips_world: np.ndarray, touching: np.ndarray) -> float:
+    """Cosine between the surface normal at the thumb tip and the mean normal at the touching finger tips.
+
+    tips_world (5, 3) [m] (T, I, M, R, L), touching (5,) bool; -1 = thumb and fingers press from opposite sides,
+    +1 = all on one face; +1 when the thumb or every finger is off the surface.
+    """
+    if not touching[0] or not touching[1:].any():
+        return 1.0
+    _, idx = sdf.tree.query(_to_object(T_world_obj, tips_world))
+    normals = sdf.normals[idx]
+    fingers = normals[1:][touching[1:]].mean(0)
+    return float(normals[0] @ fingers / max(np.linalg.norm(fingers), 1e-12))
+
+
 def fit_grasp(poser: HandPoser, sdf: SurfaceSDF, T_world_obj: np.ndarray, extent: np.ndarray,
               rng: np.random.Generator, grasp_type: str) -> Grasp | None:
     """Place the palm against the object and close each finger until it touches; None if the grasp is poor."""
@@ -371,20 +427,40 @@ def fit_grasp(poser: HandPoser, sdf: SurfaceSDF, T_world_obj: np.ndarray, extent
     if grasp_type == "top":
         # Palm down, fingers pitched down by up to ~45 degrees so that low objects are reached before the table.
         pitch = rng.uniform(0.5, 1.3) if height < 0.03 else (rng.uniform(0.0, 0.8) if height < 0.06 else rng.uniform(0.0, 0.3))
+        aim_xy = centre[:2]
+        if height < FLAT_HEIGHT_M:
+            # A flat object is pinched across its long axis over its centre of mass: fingers curl round the far
+            # side, the opposed thumb presses the near side.
+            axis, _, _ = footprint(sdf, T_world_obj)
+            yaw = np.arctan2(axis[1], axis[0]) + np.pi / 2 + rng.choice([0.0, np.pi]) + rng.uniform(-0.15, 0.15)
+            poser = poser.opposed(THUMB_OPPOSITION)
+            aim_xy = (T_world_obj[:3, :3] @ sdf.centre_of_mass + T_world_obj[:3, 3])[:2]
         fwd = np.array([np.cos(yaw), np.sin(yaw), 0.0])
         u_w = np.cos(pitch) * fwd + np.sin(pitch) * np.array([0.0, 0.0, -1.0])
         n_w = -np.sin(pitch) * fwd + np.cos(pitch) * np.array([0.0, 0.0, -1.0])
-        aim = np.array([centre[0], centre[1], 0.6 * height]) + rng.uniform(-0.01, 0.01, 3) * [1, 1, 0]
+        aim = np.array([aim_xy[0], aim_xy[1], 0.6 * height]) + rng.uniform(-0.01, 0.01, 3) * [1, 1, 0]
         origin = aim - 0.3 * n_w
     else:
+        # The fingers wrap round the object one way, the opposed thumb the other way; an elongated footprint is
+        # held across its thin side (palm on a narrow face, fingers on one broad face, thumb on the other: a palm
+        # on a broad face puts them all on the same face). Tall objects are held at or below their centre.
+        axis, aspect, width = footprint(sdf, T_world_obj)
+        if aspect > ELONGATED_ASPECT:
+            yaw = np.arctan2(axis[1], axis[0]) + rng.choice([0.0, np.pi]) + rng.uniform(-0.15, 0.15)
+        else:
+            width = 2.0 * float(np.max(np.linalg.norm((sdf.points @ T_world_obj[:3, :3].T)[:, :2], axis=1)))
+        # the object's centre this far ahead of the palm centre (towards the fingertips) lets the thumb clear the
+        # near side of a thick object
+        ahead = rng.uniform(max(0.0, width / 2 - 0.02), max(0.0, width / 2 - 0.005))
+        poser = poser.opposed(THUMB_OPPOSITION)
         n_w = -np.array([np.cos(yaw), np.sin(yaw), 0.0])
         across = np.array([0.0, 0.0, 1.0])
         r_w = across if poser.side == "right" else -across
         u_w = np.cross(n_w, r_w)
         tilt = Rotation.from_rotvec(n_w * rng.uniform(-0.35, 0.35)).as_matrix()
         u_w = tilt @ u_w
-        z = float(np.clip(rng.uniform(0.35, 0.6) * height, 0.055, max(0.055, height - 0.02)))
-        origin = np.array([centre[0], centre[1], z]) - 0.3 * n_w
+        z = float(np.clip(rng.uniform(0.3, 0.5) * height, 0.055, max(0.055, height - 0.02)))
+        origin = np.array([centre[0], centre[1], z]) - ahead * u_w - 0.3 * n_w
     axes = np.stack([u_w, n_w, np.cross(u_w, n_w)], axis=1)
     R_g = poser.global_rotation(axes)
     hit = _surface_along(sdf, T_world_obj, origin, n_w)
@@ -411,7 +487,10 @@ def fit_grasp(poser: HandPoser, sdf: SurfaceSDF, T_world_obj: np.ndarray, extent
         return None
     if touching.sum() < 2 or not touching[:5].any():
         return None
-    return Grasp(R_g, palm, flex, n_w, touching, grasp_type)
+    if poser.thumb_opposition and (touching[1:5].sum() < 2
+                                 or opposition(sdf, T_world_obj, verts[0, poser.anchor_ids[:5]], touching[:5]) > MAX_OPPOSITION_COS):
+        return None
+    return Grasp(R_g, palm, flex, n_w, touching, grasp_type, poser.thumb_opposition)
 
 
 def rest_pose_on_table(mesh, xy: np.ndarray, yaw: float) -> np.ndarray:
@@ -510,7 +589,7 @@ def make_sequence(cfg: SynthConfig, layer_for, subject: int, index: int, object_
     for attempt in range(max_attempts):
         T0 = rest_pose_on_table(mesh, rng.uniform(-0.05, 0.05, 2), rng.uniform(-np.pi, np.pi))
         height = (np.asarray(mesh.vertices) @ T0[:3, :3].T + T0[:3, 3])[:, 2].max()
-        kind = "top" if height < 0.07 else ("side" if height > 0.16 else ("top", "side")[attempt % 2])
+        kind = "top" if height < 0.07 else ("side" if height > 0.12 else ("top", "side")[attempt % 2])
         grasp = fit_grasp(poser, sdf, T0, np.array([0, 0, height]), rng, kind)
         if grasp is not None:
             break
@@ -568,6 +647,7 @@ def make_sequence(cfg: SynthConfig, layer_for, subject: int, index: int, object_
     p_all = np.concatenate(p_list)
     flex_all = np.concatenate(flex_list)
     F = len(p_all)
+    poser = poser.opposed(grasp.thumb_opposition)
     _, _, pose, trans = poser.forward(R_all, p_all, flex_all)
 
     # Object: at rest until grasped, then rigid with the wrist link, at rest again after the release.
