@@ -77,7 +77,7 @@ def _hand_export(cfg: configs.HandExportConfig) -> int:
 
 # (command, subcommand or None, config class, runner, help)
 COMMANDS: list[tuple[str, str | None, type, Callable, str]] = [
-    ("data", "synth", configs.DataSynthConfig, _data_synth, "generate the built-in DexYCB-format dataset"),
+    ("data", "synth", configs.DataSynthConfig, _data_synth, "generate the built-in dataset (DexYCB layout; HOT3D-Clips with --camera egocentric)"),
     ("data", "estimates", configs.DataEstimatesConfig, _data_estimates, "write framewise estimates"),
     ("data", "features", configs.DataFeaturesConfig, _data_features, "cache visual features"),
     ("train", None, configs.TrainConfig, _train, "train the DynamicHOI refinement network"),

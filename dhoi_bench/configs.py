@@ -42,17 +42,29 @@ class HandExportConfig:
     side: Side = _help("which hand", default="right")
 
 
+SYNTH_ROOTS = {"dexycb": Path("data/synth"), "egocentric": Path("data/synth_ego")}
+
+
 @dataclass(frozen=True)
 class DataSynthConfig:
-    """`dhoi-bench data synth`. A root records `identity()` and resumes only under the same one (workers may vary)."""
+    """`dhoi-bench data synth`. A root records `identity()` and resumes only under the same one (workers may vary).
 
-    out: Path = _help("output dataset root (DexYCB layout); an existing root is resumed, and only with the "
-                      "configuration it was made with", default=Path("data/synth"))
+    camera: "dexycb" = the static DexYCB-like rig (`--cameras` cameras, DexYCB layout); "egocentric" = one
+    head-mounted camera that moves with the head (`core/world/egocentric.py`), HOT3D-Clips layout
+    (`core/data/hot3d_writer.py`). `out` left as None becomes `SYNTH_ROOTS[camera]`.
+    """
+
+    out: Path | None = _help("output dataset root, resumed when it exists (only with the configuration it was made "
+                             "with); default data/synth, or data/synth_ego with --camera egocentric", default=None)
+    camera: Literal["dexycb", "egocentric"] = _help(
+        "dexycb: static DexYCB-like cameras, DexYCB layout; egocentric: one head-mounted camera moving with the "
+        "head, HOT3D-Clips layout (read with --dataset hot3d)", default="dexycb")
     subjects: int = _help("number of subjects", default=10)
     sequences: int = _help("sequences per subject (>= 15 puts every object in the s0 test split)", default=15)
     seed: int = _help("random seed", default=0)
-    cameras: int = _help("cameras per sequence", default=2)
-    width: int = _help("image width [px] (intrinsics scaled from 640x480)", default=320)
+    cameras: int = _help("cameras per sequence (dexycb; egocentric has one)", default=2)
+    width: int = _help("image width [px] (intrinsics scaled from 640x480; egocentric: from Aria RGB 1408x1408)",
+                       default=320)
     height: int = _help("image height [px]", default=240)
     render: bool = _help("render color/seg/depth images", default=True)
     workers: int = _help("parallel worker processes (any number can resume a dataset)", default=2)
@@ -60,12 +72,19 @@ class DataSynthConfig:
     def __post_init__(self) -> None:
         for name in ("subjects", "sequences", "cameras", "width", "height", "workers"):
             _positive(name, getattr(self, name))
+        if self.camera not in SYNTH_ROOTS:
+            raise ValidationError(f"--camera: got {self.camera!r}, expected one of {', '.join(SYNTH_ROOTS)}")
+        if self.out is None:
+            object.__setattr__(self, "out", SYNTH_ROOTS[self.camera])
 
-    def identity(self) -> dict[str, int | bool]:
-        """The fields that decide the files written (all but `out` and `workers`), as ROOT/synth_config.json holds
-        them."""
-        return {name: getattr(self, name) for name in ("subjects", "sequences", "seed", "cameras", "width", "height",
-                                                        "render")}
+    def identity(self) -> dict[str, int | bool | str]:
+        """The fields that decide the files written, as ROOT/synth_config.json holds them: all but `out` and
+        `workers`; the DexYCB rig's without `camera` (as before the egocentric camera existed), the egocentric
+        one's with `camera` and without `cameras`."""
+        names = ("subjects", "sequences", "seed", "cameras", "width", "height", "render")
+        if self.camera == "dexycb":
+            return {name: getattr(self, name) for name in names}
+        return {"camera": self.camera, **{name: getattr(self, name) for name in names if name != "cameras"}}
 
 
 @dataclass(frozen=True)
@@ -81,7 +100,10 @@ class DataEstimatesConfig:
 
 @dataclass(frozen=True)
 class DataFeaturesConfig:
-    root: Path = _help("dataset root (DexYCB layout)")
+    root: Path = _help("dataset root (DexYCB layout; a HOT3D-Clips clip directory with --dataset hot3d)")
+    dataset: Literal["dexycb", "hot3d"] = _help("layout of --root: dexycb (also the built-in data) or hot3d "
+                                                "(every clip `reconstruct --dataset hot3d` scores; --split and "
+                                                "--subset do not apply)", default="dexycb")
     encoder: Literal["default", "dinov2"] = _help("visual encoder", default="default")
     checkpoint: Path | None = _help("encoder weights: DINOv2 ViT-S/14 state dict or torch hub dir (required for "
                                     "dinov2); other default-encoder weights (optional)", default=None)
@@ -151,8 +173,8 @@ class ReconstructConfig:
                               "released evaluation split has no hand annotations); HOT3D: every clip under "
                               "--root (no split)", default=None)
     models: Path | None = _help("object meshes: HOT3D obj_<bop_id>.glb directory (default ROOT/../object_models_eval, "
-                                "then ROOT/../object_models); HO3D a root with models/<ycb_name>/textured_simple.obj "
-                                "(default: the catalog's meshes)", default=None)
+                                "then ROOT/../object_models, then both inside ROOT); HO3D a root with "
+                                "models/<ycb_name>/textured_simple.obj (default: the catalog's meshes)", default=None)
     estimates: Path | None = _help("trajectory source of framewise estimates", default=None)
     estimator_profile: str | None = _help("simulated estimator profile (default: hot3d for --dataset hot3d, else "
                                           "dexycb)", default=None)

@@ -163,8 +163,8 @@ def _feature_dir(cfg: ReconstructConfig, ckpt: Path) -> Path | None:
     path = Path(cfg.features) if cfg.features is not None else Path(cfg.root or DEFAULT_ROOT) / "features"
     if not path.is_dir():
         raise MissingFileError(f"checkpoint {ckpt.name} was trained with visual grounding and needs cached features: "
-                               f"{path} not found; compute them with `dhoi-bench data features --root ROOT` or "
-                               "pass --features DIR")
+                               f"{path} not found; compute them with `dhoi-bench data features --root ROOT"
+                               f"{' --dataset hot3d' if cfg.dataset == 'hot3d' else ''}` or pass --features DIR")
     return path
 
 

@@ -1,4 +1,11 @@
-"""The built-in dataset in the DexYCB layout (`dhoi-bench data synth`): resumable, parallel, interruptible.
+"""The built-in dataset (`dhoi-bench data synth`): resumable, parallel, interruptible.
+
+Cameras (`DataSynthConfig.camera`): "dexycb" writes each sequence from the static DexYCB-like rig in the DexYCB
+layout (`core/data/dexycb_writer.py`, default root data/synth); "egocentric" writes it from one head-mounted camera
+that moves with the head (`core/world/egocentric.py`; its random stream is (seed, 8, subject, index)) as
+ROOT/clip-<ID>.tar in the HOT3D-Clips layout (`core/data/hot3d_writer.py`, default root data/synth_ego), which
+`reconstruct --dataset hot3d` reads. The motions are the same for both (`make_sequence` does not depend on the
+cameras). A root holds one kind: generating one kind into a root of the other is refused with one line.
 
 Identity. A dataset root records the configuration that generates it, `DataSynthConfig.identity()` (every field
 that decides the files: not `out`, not `workers`), in ROOT/synth_config.json, written atomically before the
@@ -28,12 +35,13 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from dhoi_bench.configs import DataSynthConfig
+from dhoi_bench.configs import SYNTH_ROOTS, DataSynthConfig
 from dhoi_bench.core.errors import ValidationError
 from dhoi_bench.core.world.synth import (SynthConfig, make_camera_rig, make_sequence_or_fallback, object_assignment,
                                          sequence_names)
 
 CONFIG_FILE = "synth_config.json"
+LAYOUTS = {"dexycb": "DexYCB layout, static cameras", "egocentric": "HOT3D-Clips layout, egocentric camera"}
 _LAYERS: dict = {}
 
 
@@ -54,8 +62,8 @@ def _layer(side: str):
 
 
 def _synth_config(cfg: DataSynthConfig) -> SynthConfig:
-    return SynthConfig(subjects=cfg.subjects, sequences=cfg.sequences, seed=cfg.seed, num_cameras=cfg.cameras,
-                       width=cfg.width, height=cfg.height)
+    return SynthConfig(subjects=cfg.subjects, sequences=cfg.sequences, seed=cfg.seed,
+                       num_cameras=cfg.cameras if cfg.camera == "dexycb" else 1, width=cfg.width, height=cfg.height)
 
 
 def _done_sequences(root: Path) -> set[str]:
@@ -84,6 +92,11 @@ def check_or_record_config(cfg: DataSynthConfig) -> dict:
     from dhoi_bench.core.trajectory import atomic_write_bytes
 
     root = Path(cfg.out)
+    kind = root_kind(root)
+    if kind is not None and kind != cfg.camera:
+        raise ValidationError(f"data synth: {root} holds a {kind} dataset ({LAYOUTS[kind]}); --camera {cfg.camera} "
+                              f"writes the {LAYOUTS[cfg.camera]} and cannot add to it: choose another --out (the "
+                              f"default for --camera {cfg.camera} is {SYNTH_ROOTS[cfg.camera]})")
     want = cfg.identity()
     have = _read_json(root / CONFIG_FILE)
     if have is None:
@@ -111,9 +124,31 @@ def check_or_record_config(cfg: DataSynthConfig) -> dict:
     return want
 
 
+def root_kind(root: Path) -> str | None:
+    """The camera kind ("dexycb" or "egocentric") of the built-in dataset in `root`: from synth_config.json (no
+    `camera` key: dexycb), else the manifest's layout, else its files (clip-*.tar / *-subject-* directories);
+    None for a missing root or one holding neither."""
+    from dhoi_bench.core.data.hot3d_writer import LAYOUT
+
+    have = _read_json(root / CONFIG_FILE)
+    if have is not None:
+        return str(have.get("camera", "dexycb"))
+    layout = (_read_json(root / "manifest.json") or {}).get("layout")
+    if layout is not None:
+        return "egocentric" if layout == LAYOUT else "dexycb"
+    if not root.is_dir():
+        return None
+    if any(root.glob("clip-*.tar")):
+        return "egocentric"
+    if any(p.is_dir() for p in root.glob("*-subject-*")) or (root / "calibration").is_dir():
+        return "dexycb"
+    return None
+
+
 def _remove_stale_temporaries(root: Path) -> None:
-    """Temporary files (`.<name>.<random>.tmp`) a killed writer left in ROOT, ROOT/calibration and ROOT/models."""
-    for pattern in (".*.tmp", "calibration/**/.*.tmp", "models/**/.*.tmp"):
+    """Temporary files (`.<name>.<random>.tmp`) a killed writer left in ROOT, ROOT/calibration, ROOT/models and
+    ROOT/object_models_eval."""
+    for pattern in (".*.tmp", "calibration/**/.*.tmp", "models/**/.*.tmp", "object_models_eval/.*.tmp"):
         for path in root.glob(pattern):
             if path.is_file():
                 path.unlink()
@@ -147,12 +182,22 @@ def _make_one(args) -> str:
     import numpy as np
     import torch
 
-    from dhoi_bench.core.data.dexycb_writer import write_sequence
-
     torch.set_num_threads(1)
     cfg, synth_cfg, subject, index, object_name, identity = args
     _BUSY = True
     try:
+        if cfg.camera == "egocentric":
+            from dhoi_bench.core.data.hot3d_writer import clip_tar_name, write_clip
+            from dhoi_bench.core.world.egocentric import sequence_camera
+
+            (Path(cfg.out) / clip_tar_name(subject, index)).unlink(missing_ok=True)   # not recorded
+            seq = make_sequence_or_fallback(synth_cfg, _layer, subject, index, object_name, ())
+            cam = sequence_camera(seq, _layer(seq.side), cfg.width, cfg.height,
+                                  np.random.default_rng([synth_cfg.seed, 8, subject, index]))
+            write_clip(cfg.out, seq, cam, _layer(seq.side), render=cfg.render, config=identity, seed=cfg.seed)
+            return f"{seq.subject_dir}/{seq.name}"
+        from dhoi_bench.core.data.dexycb_writer import write_sequence
+
         subject_dir, name = sequence_names(subject, index)
         shutil.rmtree(Path(cfg.out) / subject_dir / name, ignore_errors=True)   # not recorded: a partial attempt
         cams = make_camera_rig(synth_cfg, np.random.default_rng([synth_cfg.seed, 7]))
@@ -180,7 +225,8 @@ def generate_dataset(cfg: DataSynthConfig) -> int:
     todo = [(cfg, synth_cfg, s, i, name, identity) for (s, i), name in sorted(objects.items())
             if "/".join(sequence_names(s, i)) not in done]
     total = len(objects)
-    print(f"built-in dataset at {cfg.out}: {total - len(todo)} of {total} sequences present, generating {len(todo)}")
+    print(f"built-in dataset ({LAYOUTS[cfg.camera]}) at {cfg.out}: {total - len(todo)} of {total} sequences present, "
+          f"generating {len(todo)}")
     _remove_stale_temporaries(root)
     bar = tqdm(total=len(todo), desc="sequences", unit="seq")
     try:

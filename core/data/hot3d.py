@@ -11,13 +11,14 @@ are the constants below (`F_*`), read from the HOT3D-Clips README:
 - objects.json: {uid: [instance, ...]} with instance {"T_world_from_object": {...}, "object_bop_id",
   "visibilities_modeled": {stream: fraction}, masks ...}; the first instance is used (a bare dict is accepted).
 - hands.json: {"left"/"right": {"mano_pose": {"thetas": 15 PCA coefficients, "wrist_xform": 6 = axis-angle
-  global orientation + smplx transl}}}; a side may be missing (frame invalid for that hand).
+  global orientation + smplx transl}}}; a side may be missing (frame invalid for that hand). 45 thetas (all
+  components, lossless) are read too: the built-in world's egocentric clips (`hot3d_writer`) hold them.
 - __hand_shapes.json__: {"mano": 10 betas (shared by both hands)}.
 Poses: `quaternion_wxyz` is read scalar first (as its name and hot3d's `clip_util.se3_from_dict` say).
 
 Hand decoding (HOT3D's MANOHandModel = smplx `use_pca=True, num_pca_comps=15` with smplx's default
-flat_hand_mean=False): pose45 = thetas @ hands_components[:15] + hands_mean of the side's MANO model; the world
-pose is smplx's (root rotates about J0(betas), then transl), the same as `HOITrajectory`.
+flat_hand_mean=False): pose45 = thetas @ hands_components[:n] + hands_mean of the side's MANO model (n = 15, or
+45); the world pose is smplx's (root rotates about J0(betas), then transl), the same as `HOITrajectory`.
 
 Camera frame: per frame, x_cam = T_cam_world x_world with T_cam_world = inv(T_world_from_camera) of stream 214-1
 (the camera moves; every frame uses its own camera pose). Hands move with `ho3d.rigid_transform_mano`. The
@@ -33,10 +34,11 @@ one clip; `valid` = both annotated in the frame (invalid frames filled with the 
 
 Object models (what `dhoi-bench reconstruct` scores objects with): HOT3D-Clips ships them as
 `object_models_eval/obj_<BOP-ID:06d>.glb` (simplified, the BOP evaluation models) and `object_models/` beside the
-clip folders, in metres in the object frame of `T_world_from_object` (hot3d `clips/vis_clips.py` and
-`clip_util.load_mesh`). `load_object_model` reads one (geometry only, the glTF scene concatenated);
-`model_symmetric` reads BOP's `models_info.json` in the same folder when present (`symmetries_discrete` /
-`symmetries_continuous` non-empty = symmetric) and is False otherwise, so 0.1d then uses ADD.
+clip folders (the built-in egocentric data has them inside its clip folder), in metres in the object frame of
+`T_world_from_object` (hot3d `clips/vis_clips.py` and `clip_util.load_mesh`). `load_object_model` reads one
+(geometry only, the glTF scene concatenated); `model_symmetric` reads BOP's `models_info.json` in the same folder
+when present (`symmetries_discrete` / `symmetries_continuous` non-empty = symmetric) and is False otherwise, so
+0.1d then uses ADD.
 
 Aria video split: `clip_sequences` reads `clip_definitions.json` ({clip_id: {"sequence_id"|"sequence_name"|
 "sequence": ...}}, the first key present is used) and `aria_video_split` holds a clip out when its source
@@ -82,6 +84,7 @@ SIDES = ("left", "right")
 FISHEYE624_TYPES = ("CameraModelType.FISHEYE624", "FISHEYE624", "Fisheye624")
 _CLIP_RE = re.compile(r"^clip-(.+)\.tar$")
 MODELS_DIRS = ("object_models_eval", "object_models")  # beside the clip folders, in this order of preference
+THETA_SIZES = (15, 45)  # PCA coefficients per hand: HOT3D-Clips' 15; 45 (all, lossless) in the built-in world's clips
 
 
 # ----------------------------------------------------------------------------------------------- camera
@@ -429,19 +432,27 @@ class HOT3D:
     def _hand_world(self, path: Path, keys: list[str], hands: list[Any], side: str, betas: np.ndarray):
         """(rotmats (F, 16, 3, 3), trans (F, 3), joints (F, 21, 3), ok (F,)) in the world frame."""
         n = len(keys)
-        thetas, xform, ok = np.zeros((n, 15)), np.zeros((n, 6)), np.zeros(n, bool)
+        rows, xform, ok = {}, np.zeros((n, 6)), np.zeros(n, bool)
         for f, (k, h) in enumerate(zip(keys, hands)):
             entry = h.get(side) if isinstance(h, dict) else None
             if not entry:
                 continue
             try:
                 mp = entry[F_MANO_POSE]
-                th = np.asarray(mp[F_THETAS], dtype=np.float64).reshape(15)
+                th = np.asarray(mp[F_THETAS], dtype=np.float64).reshape(-1)
                 wx = np.asarray(mp[F_WRIST_XFORM], dtype=np.float64).reshape(6)
+                if th.size not in THETA_SIZES:
+                    raise ValueError(f"{th.size} thetas")
             except (KeyError, TypeError, ValueError) as exc:
-                raise FormatError(f"{path}:{k}.hands.json: {side}.{F_MANO_POSE} needs {F_THETAS} (15) and "
+                raise FormatError(f"{path}:{k}.hands.json: {side}.{F_MANO_POSE} needs {F_THETAS} (15, or 45) and "
                                   f"{F_WRIST_XFORM} (6) ({exc!r})") from exc
-            thetas[f], xform[f], ok[f] = th, wx, True
+            rows[f], xform[f], ok[f] = th, wx, True
+        sizes = {th.size for th in rows.values()}
+        if len(sizes) > 1:
+            raise FormatError(f"{path}: the {side} hand has {F_THETAS} of lengths {sorted(sizes)}; one clip uses one")
+        thetas = np.zeros((n, sizes.pop() if sizes else THETA_SIZES[0]))
+        for f, th in rows.items():
+            thetas[f] = th
         layer = self.layer(side)
         with torch.no_grad():
             pose45 = layer.pca_to_full(torch.as_tensor(thetas), flat_hand_mean=False)  # (F, 45)
@@ -502,10 +513,11 @@ class HOT3D:
 
 # ----------------------------------------------------------------------------------------------- object models
 def default_models_dir(root: str | os.PathLike) -> Path | None:
-    """The first of ROOT/../object_models_eval, ROOT/../object_models (ROOT = a clip folder such as train_aria)
-    that exists, else None."""
-    parent = Path(root).resolve().parent
-    return next((parent / d for d in MODELS_DIRS if (parent / d).is_dir()), None)
+    """The first of ROOT/../object_models_eval, ROOT/../object_models (ROOT = a clip folder such as train_aria),
+    then ROOT/object_models_eval, ROOT/object_models (the built-in egocentric data, `hot3d_writer`) that exists,
+    else None."""
+    root = Path(root).resolve()
+    return next((base / d for base in (root.parent, root) for d in MODELS_DIRS if (base / d).is_dir()), None)
 
 
 def object_model_path(models_dir: str | os.PathLike, bop_id: int) -> Path:

@@ -1,6 +1,7 @@
-"""`dhoi-bench data features`: cache per-frame visual feature maps of every clip of a DexYCB-layout dataset.
+"""`dhoi-bench data features`: cache per-frame visual feature maps of every clip of a dataset.
 
-For each (sequence, camera) clip of `cfg.split`/`cfg.subset` it writes `<out>/<clip_id>__<encoder_id>__<hash12>.npz`
+For each (sequence, camera) clip of `cfg.split`/`cfg.subset` of a DexYCB-layout root (or, with `--dataset hot3d`,
+each (clip, hand, object) of a HOT3D-Clips directory: the clips `reconstruct --dataset hot3d` scores) it writes `<out>/<clip_id>__<encoder_id>__<hash12>.npz`
 (`features` (F, C, h, w) float16, see `dhoi_bench.core.inputs.features.cache_features`); clips already cached with the
 same encoder weights are skipped, so an interrupted run resumes. `--encoder dinov2` needs `--checkpoint` (the
 ViT-S/14 state dict or a torch hub directory holding `dinov2_vits14_pretrain.pth`).
@@ -18,10 +19,15 @@ def run(cfg: DataFeaturesConfig) -> int:
     from dhoi_bench.core.data.dexycb import DexYCB
     from dhoi_bench.core.inputs.features import cache_features, make_encoder
 
-    ds = DexYCB(cfg.root, cfg.split, cfg.subset)
+    if cfg.dataset == "hot3d":
+        from dhoi_bench.core.data.hot3d import HOT3D
+
+        ds, which = list(HOT3D(cfg.root)), "HOT3D-Clips"
+    else:
+        ds, which = DexYCB(cfg.root, cfg.split, cfg.subset), f"{cfg.split}/{cfg.subset}"
     encoder = make_encoder(cfg.encoder, cfg.checkpoint, device=cfg.device)
     out = Path(cfg.out) if cfg.out is not None else Path(cfg.root) / "features"
-    print(f"{len(ds)} clips of {cfg.root} ({cfg.split}/{cfg.subset}) -> {out} "
+    print(f"{len(ds)} clips of {cfg.root} ({which}) -> {out} "
           f"[{encoder.encoder_id}, C = {encoder.dim}, weights {encoder.weights_hash[:12]}]")
     for clip in tqdm(ds, total=len(ds), desc="clips", unit="clip"):
         cache_features(clip, encoder, out)
