@@ -38,6 +38,8 @@ during training use a disjoint seed block (`PERIODIC_EVAL_SEED`) so that they ne
 Run directory `OUT/<task>/<source label>/seed<S>-<config hash>`: `checkpoint.zip` (written to a temporary file,
 then `os.replace`d), `state.json` (accumulated wall time), `logs/<segment>/progress.csv` (and TensorBoard event files
 when tensorboard is installed), `evaluations.csv` (periodic evaluations), `eval.mp4` with `--video`.
+`--resume` rebuilds the model from the run's settings and reads only the checkpoint's JSON counters and weights
+(`load_checkpoint`): nothing in a checkpoint is unpickled, so a tampered one cannot run code.
 """
 from __future__ import annotations
 
@@ -53,7 +55,7 @@ from typing import Any, Callable
 import numpy as np
 
 from dhoi_bench.configs import RlConfig
-from dhoi_bench.core.errors import MissingFileError, ValidationError
+from dhoi_bench.core.errors import FormatError, MissingFileError, ValidationError
 from dhoi_bench.core.trajectory import atomic_write_bytes
 from dhoi_bench.results import append_csv, append_result_row
 
@@ -279,20 +281,104 @@ def save_checkpoint(model, rdir: Path, wall_time_s: float) -> Path:
     return rdir / "checkpoint.zip"
 
 
-def _make_model(venv, cfg: RlConfig, hp: PpoSettings, rdir: Path):
+def new_model(venv, cfg: RlConfig, hp: PpoSettings):
+    """A fresh SB3 PPO of this run's settings on `venv` (seeded with `cfg.seed`)."""
     import torch
     from stable_baselines3 import PPO
 
-    ckpt = rdir / "checkpoint.zip"
-    if cfg.resume and ckpt.is_file():
-        print(f"resuming from {ckpt}")
-        return PPO.load(ckpt, env=venv, device="cpu")
     arch = list(hp.net_arch)
     return PPO("MlpPolicy", venv, n_steps=hp.n_steps, batch_size=hp.batch_size, n_epochs=hp.n_epochs,
                learning_rate=hp.learning_rate, gamma=hp.gamma, gae_lambda=hp.gae_lambda, clip_range=hp.clip_range,
                ent_coef=hp.ent_coef, seed=cfg.seed, device="cpu", verbose=0,
                policy_kwargs=dict(net_arch=dict(pi=arch, vf=arch), activation_fn=torch.nn.Tanh,
                                   log_std_init=hp.log_std_init))
+
+
+# plain-JSON entries of the checkpoint's `data` that must equal the fresh model's (a checkpoint of another run)
+_CHECKED = ("seed", "n_envs", "n_steps", "batch_size", "n_epochs", "learning_rate", "gamma", "gae_lambda",
+            "ent_coef", "vf_coef", "max_grad_norm", "use_sde", "normalize_advantage", "clip_range_vf", "target_kl")
+# plain-JSON counters copied into the model (the rest of its state is rebuilt or reset, see load_checkpoint)
+_RESTORED = ("num_timesteps", "_n_updates", "_episode_num")
+
+
+def load_checkpoint(model, path: Path) -> None:
+    """Put the training state of the SB3 checkpoint `path` into `model` (a `new_model` of the same run) in place.
+
+    Nothing in the file is unpickled, so nothing in it can run: the zip's `data` entry is parsed as JSON and its
+    cloudpickled fields (`{":serialized:": ...}`: policy class and kwargs, spaces, schedules, `_last_obs`,
+    the episode-info buffers) are never decoded; `policy.pth` and `policy.optimizer.pth` are read with
+    `torch.load(weights_only=True)`, which refuses any pickled global other than tensors and plain containers;
+    other members (`pytorch_variables.pth`, empty for PPO; the version and system-info texts) are not read.
+
+    Restored: the policy weights (both MLPs, the value head, the log-std), the Adam state (moments, step counts),
+    `num_timesteps`, `_n_updates`, `_episode_num`. Not restored, with why results do not change:
+    - settings (spaces, network, schedules, PPO coefficients): `model` was built from the run's own
+      configuration, which the run directory's config hash names; the plain-JSON coefficients are compared
+      with the checkpoint's (`FormatError` when they differ) and the weights' shapes must match exactly.
+    - `_last_obs`, `_last_episode_starts`: SB3's own `PPO.load` drops them too (`force_reset`), so `learn`
+      resets the envs; the random generators are not in a checkpoint at all and both paths reseed them with
+      the run's seed when the model is built -- the continuation is the one `PPO.load` gave.
+    - learning-rate / clip schedules: constants here, and SB3 recomputes the progress from `num_timesteps` and
+      the budget before each update.
+    - `ep_info_buffer` (the last 100 episodes' return/length): only feeds the `rollout/ep_*_mean` log lines,
+      which after a resume average the episodes finished since then.
+    - VecNormalize statistics: `rl` does not normalise (no `_vec_normalize_env`).
+
+    Raises:
+        FormatError: not a readable SB3 checkpoint, a refused pickle in a `.pth` member, settings or shapes
+            that are not this run's.
+    """
+    import io
+    import pickle
+    import re
+    import zipfile
+
+    import torch
+
+    path = Path(path)
+    try:
+        with zipfile.ZipFile(path) as z:
+            data = json.loads(z.read("data"))
+            raw = {name: z.read(f"{name}.pth") for name in ("policy", "policy.optimizer")}
+    except Exception as exc:  # noqa: BLE001 - not a zip, missing members, not JSON
+        raise FormatError(f"{path}: not a readable stable-baselines3 checkpoint ({type(exc).__name__}: {exc}); "
+                          "delete it to start the run afresh") from exc
+    params = {}
+    for name, blob in raw.items():
+        try:
+            params[name] = torch.load(io.BytesIO(blob), map_location="cpu", weights_only=True)
+        except pickle.UnpicklingError as exc:  # a global torch's weights_only unpickler does not allow
+            found = re.search(r"Unsupported global: (.*?)(?: was not an allowed global|$)", str(exc), re.M)
+            what = found.group(1) if found else str(exc).splitlines()[0]
+            raise FormatError(f"{path}: {name}.pth holds a pickled global that is not a tensor ({what}); nothing in "
+                              "the checkpoint was run. Delete it to start the run afresh") from None
+        except Exception as exc:  # noqa: BLE001 - a corrupt member
+            raise FormatError(f"{path}: {name}.pth is not a torch file ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(data, dict):
+        raise FormatError(f"{path}: its `data` entry is {type(data).__name__}, expected a JSON object")
+    for key in _RESTORED:
+        if not isinstance(data.get(key), int) or isinstance(data[key], bool) or data[key] < 0:
+            raise FormatError(f"{path}: `data.{key}` is {data.get(key)!r}, expected an integer >= 0")
+    differ = [f"{k} {data[k]!r} != {getattr(model, k)!r}" for k in _CHECKED
+              if k in data and data[k] != getattr(model, k)]
+    if differ:
+        raise FormatError(f"{path}: a checkpoint of other settings ({', '.join(differ)}); resume only in the run "
+                          "directory that wrote it")
+    try:
+        model.set_parameters(params, exact_match=True, device="cpu")
+    except Exception as exc:  # noqa: BLE001 - shape / key mismatches of another network
+        raise FormatError(f"{path}: weights of another network ({type(exc).__name__}: {exc})") from exc
+    for key in _RESTORED:
+        setattr(model, key, data[key])
+
+
+def _make_model(venv, cfg: RlConfig, hp: PpoSettings, rdir: Path):
+    model = new_model(venv, cfg, hp)
+    ckpt = rdir / "checkpoint.zip"
+    if cfg.resume and ckpt.is_file():
+        print(f"resuming from {ckpt}")
+        load_checkpoint(model, ckpt)
+    return model
 
 
 def _logger(rdir: Path, segment: int):

@@ -1,8 +1,6 @@
 """Hand dynamics against MuJoCo (mj_inverse, mj_fullM, mj_jacSite), autograd and hand-computed cases."""
 from __future__ import annotations
 
-import os
-
 import mujoco
 import numpy as np
 import pytest
@@ -148,23 +146,77 @@ def test_invalid_models_raise():
         other.anchor_link_ids
 
 
-@pytest.mark.skipif(not os.environ.get("DHOI_TEST_COMPILE"), reason="torch.compile takes ~1-2 min on 2 cores; "
-                    "set DHOI_TEST_COMPILE=1")
+STAR_TREE = (-1,) + (0,) * 15  # two depths: the smallest unrolled RNEA graph (the kernel is unrolled per depth)
+
+
 def test_compiled_kernel_matches_eager():
-    hd = synthetic_model()
-    q, qd, qdd = (x.float() for x in random_states(64, seed=7))
-    ref = hd.inverse_dynamics(q, qd, qdd)
-    if not hd.enable_compile():
-        pytest.skip("torch.compile not available here")
-    torch.testing.assert_close(hd.inverse_dynamics(q, qd, qdd), ref, rtol=1e-5, atol=1e-5)
-    q64, qd64, qdd64 = (x.double() for x in (q, qd, qdd))
-    ref64 = synthetic_model().inverse_dynamics(q64, qd64, qdd64)
-    torch.testing.assert_close(hd.inverse_dynamics(q64, qd64, qdd64), ref64, rtol=1e-12, atol=1e-12)
-    qg = q.clone().requires_grad_()
-    hd.inverse_dynamics(qg, qd, qdd).square().sum().backward()
-    qe = q.clone().requires_grad_()
-    synthetic_model().inverse_dynamics(qe, qd, qdd).square().sum().backward()
-    torch.testing.assert_close(qg.grad, qe.grad, rtol=1e-4, atol=1e-4)
+    """Inductor's compiled `rnea_kernel` (torch.compile, default mode) = the eager kernel: tau and d|tau|^2/dq.
+
+    One compilation, sized for CI: a training graph (forward and backward; its forward gives the values) of a
+    two-depth tree, float64, static shapes (`dynamic=False`), compiled in-process (`compile_threads=1`, no worker
+    pool to start). Measured with a cold inductor cache: ~33 s of CPU time (about the wall time on 2 free cores;
+    70-80 s wall with the 2 cores shared by ~6 jobs). The MANO tree through `enable_compile` (float32 and float64
+    inference graphs with dynamic shapes, then a float32 training graph) took 330 s. Compile time grows with the
+    tree's depth count, not with links or frames: every per-depth operation of the kernel is in this graph, but
+    of the parent gathers only the broadcast from the root (the `same` and `index` gathers of deeper trees are
+    checked eagerly against MuJoCo above). Tolerance 1e-12: both evaluate the same float64 expressions, inductor
+    only fuses and reorders them.
+    """
+    from torch._inductor import config as inductor_config
+    from torch._inductor.cpp_builder import get_cpp_compiler
+
+    try:
+        get_cpp_compiler()
+    except Exception as exc:  # noqa: BLE001 - InvalidCxxCompiler and its kin
+        pytest.skip(f"torch.compile's inductor backend needs a C++ compiler (g++ or clang++): {exc}")
+    from dhoi_bench.core.physics.dynamics import rnea_kernel
+
+    hd = synthetic_model(STAR_TREE)
+    q, qd, qdd = random_states(8, seed=7)
+    p, g, o, io = hd._params(q.dtype, q.device)
+    results = []
+    try:
+        with inductor_config.patch(compile_threads=1):
+            for kernel in (rnea_kernel, torch.compile(rnea_kernel, dynamic=False)):
+                qg = q.clone().requires_grad_()
+                tau = kernel(hd._levels, g, qg, qd, qdd, hd.gravity, o, io, p)
+                tau.square().sum().backward()
+                results.append((tau.detach(), qg.grad))
+    finally:
+        torch._dynamo.reset()
+    (tau_e, grad_e), (tau_c, grad_c) = results
+    torch.testing.assert_close(tau_c, tau_e, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(grad_c, grad_e, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(tau_e, synthetic_model(STAR_TREE).inverse_dynamics(q, qd, qdd), rtol=0, atol=0)
+
+
+def test_enable_compile_routes_through_the_compiled_kernel_and_falls_back():
+    """`enable_compile` swaps in torch.compile's kernel and keeps eager, with a warning, when compilation fails.
+
+    Backend: dynamo's graph run as is (a few seconds; inductor's code is checked above), float32 as the
+    warm-up, so that the graph is traced once."""
+    runs = []
+
+    def counting_backend(gm, example_inputs):
+        def run(*args):
+            runs.append(len(args))
+            return gm.forward(*args)
+        return run
+
+    q, qd, qdd = (x.float() for x in random_states(16, seed=3))
+    ref = synthetic_model(STAR_TREE).inverse_dynamics(q, qd, qdd)
+    try:
+        hd = synthetic_model(STAR_TREE)
+        assert hd.enable_compile(backend=counting_backend) and hd.compiled and len(runs) == 1  # the warm-up
+        torch.testing.assert_close(hd.inverse_dynamics(q, qd, qdd), ref, rtol=1e-6, atol=1e-6)
+        assert len(runs) == 2  # through the compiled kernel (another batch size, dynamic shapes: no retrace)
+        bad = synthetic_model(STAR_TREE)
+        with pytest.warns(UserWarning, match="torch.compile of the RNEA kernel failed.*no_such_backend"):
+            assert not bad.enable_compile(backend="no_such_backend")  # as an unavailable backend fails
+        assert not bad.compiled
+        torch.testing.assert_close(bad.inverse_dynamics(q, qd, qdd), ref, rtol=0, atol=0)
+    finally:
+        torch._dynamo.reset()
 
 
 # ---------------------------------------------------------------- mesh mass properties

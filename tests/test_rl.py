@@ -1,11 +1,16 @@
-"""PPO runs: a tiny run writes a valid results row, evaluation is reproducible, resume continues a checkpoint,
-and the results table survives concurrent writers."""
+"""PPO runs: a tiny run writes a valid results row, evaluation is reproducible, resume continues a checkpoint
+(exactly as stable-baselines3's `PPO.load` would, without unpickling anything: issue 14), and the results table
+survives concurrent writers."""
 from __future__ import annotations
 
+import base64
 import csv
+import io
 import json
 import multiprocessing as mp
+import pathlib
 import shutil
+import zipfile
 from dataclasses import replace
 from pathlib import Path
 
@@ -15,7 +20,8 @@ import pytest
 from dhoi_bench.configs import RlConfig
 from dhoi_bench.core.errors import FormatError, MissingFileError
 from dhoi_bench.results import RESULT_COLUMNS, append_result_row, read_results
-from dhoi_bench.rl import EVAL_SEED, PpoSettings, config_hash, evaluate_policy, resolve_source, run_dir, train_policy
+from dhoi_bench.rl import (EVAL_SEED, PpoSettings, config_hash, evaluate_policy, load_checkpoint, make_env,
+                           new_model, resolve_source, run_dir, train_policy)
 
 TINY = PpoSettings(n_envs=2, n_steps=64, batch_size=64, n_epochs=2, eval_every=128, eval_episodes=1,
                    checkpoint_every=128)
@@ -76,6 +82,125 @@ def test_resume_continues_from_the_checkpoint(tiny_run, tmp_path):
     assert state["num_timesteps"] == 384
     assert [d.name for d in (dst / "logs").iterdir()] == ["from000000256"]  # the one segment started at 256
     assert [r["timesteps"] for r in read_results(longer.results).rows] == [384]
+
+
+def _venv(hp: PpoSettings = TINY):
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    return DummyVecEnv([lambda: Monitor(make_env("relocate_mug", None, "residual", training=True))] * hp.n_envs)
+
+
+def _state(model) -> dict:
+    return {"policy": model.policy.state_dict(), "optimizer": model.policy.optimizer.state_dict()}
+
+
+def test_resume_restores_the_checkpoint_and_continues_as_ppo_load(tiny_run):
+    import torch
+    from stable_baselines3 import PPO
+
+    cfg, _ = tiny_run
+    ckpt = run_dir(cfg, TINY) / "checkpoint.zip"
+    with zipfile.ZipFile(ckpt) as z:
+        saved = torch.load(io.BytesIO(z.read("policy.pth")), weights_only=True)
+        saved_opt = torch.load(io.BytesIO(z.read("policy.optimizer.pth")), weights_only=True)
+    torch.set_num_threads(1)
+    # each model is built, loaded and trained on before the next is built: both seed the global generators
+    runs = []
+    for load in ("ours", "sb3"):
+        if load == "ours":
+            model = new_model(_venv(), cfg, TINY)
+            fresh = {k: v.clone() for k, v in model.policy.state_dict().items()}
+            load_checkpoint(model, ckpt)
+            assert any(not torch.equal(fresh[k], saved[k]) for k in saved)  # the load changed the weights
+        else:  # the unpickling loader resume used before, on the genuine file of this test
+            model = PPO.load(ckpt, env=_venv(), device="cpu")
+        assert model.num_timesteps == 256 and model._n_updates == 4
+        torch.testing.assert_close(model.policy.state_dict(), saved, rtol=0, atol=0)
+        opt = model.policy.optimizer.state_dict()
+        torch.testing.assert_close(opt["state"], saved_opt["state"], rtol=0, atol=0)
+        assert opt["state"][0]["step"] > 0
+        loaded = _state(model)
+        model.learn(TINY.n_envs * TINY.n_steps, reset_num_timesteps=False)  # one more rollout and update
+        assert model.num_timesteps == 384 and model._n_updates == 6
+        runs.append((loaded, _state(model)))
+    # the same state after loading, and the same continuation, bit for bit
+    torch.testing.assert_close(runs[0], runs[1], rtol=0, atol=0)
+
+
+class _Payload:
+    """Unpickling this creates `marker`."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return pathlib.Path.touch, (pathlib.Path(self.marker),)
+
+
+def _tampered(src: Path, dst: Path, member: str, payload: _Payload) -> Path:
+    """A copy of checkpoint `src` whose `member` carries `payload` (in `data`: in cloudpickled fields, as SB3
+    writes them, replacing genuine ones and adding one)."""
+    import cloudpickle
+    import torch
+
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for name in zin.namelist():
+            raw = zin.read(name)
+            if name == member == "data":
+                data = json.loads(raw)
+                blob = {":type:": "<class 'function'>",
+                        ":serialized:": base64.b64encode(cloudpickle.dumps(payload)).decode()}
+                data.update(lr_schedule=blob, policy_kwargs=blob, observation_space=blob, extra=blob)
+                raw = json.dumps(data).encode()
+            elif name == member:
+                obj = torch.load(io.BytesIO(raw), weights_only=True)
+                obj["evil"] = payload
+                buf = io.BytesIO()
+                torch.save(obj, buf)
+                raw = buf.getvalue()
+            zout.writestr(name, raw)
+    return dst
+
+
+@pytest.mark.parametrize("member", ["policy.pth", "policy.optimizer.pth"])
+def test_resume_refuses_a_pickle_payload_in_the_weights(tiny_run, tmp_path, member):
+    cfg, _ = tiny_run
+    marker = tmp_path / "payload_ran"
+    longer = replace(cfg, timesteps=384, results=tmp_path / "policy.csv")
+    _tampered(run_dir(cfg, TINY) / "checkpoint.zip", run_dir(longer, TINY) / "checkpoint.zip", member,
+              _Payload(marker))
+    with pytest.raises(FormatError, match=rf"checkpoint.zip: {member} holds a pickled global .*getattr.*; nothing in "
+                                          "the checkpoint was run"):
+        train_policy(longer, TINY)
+    assert not marker.exists(), "the payload ran"
+    assert not longer.results.exists()
+
+
+@pytest.mark.parametrize("member", ["data", "pytorch_variables.pth"])
+def test_resume_ignores_a_pickle_payload_elsewhere(tiny_run, tmp_path, member):
+    import torch
+    from stable_baselines3.common.save_util import json_to_data
+
+    cfg, _ = tiny_run
+    marker = tmp_path / "payload_ran"
+    ckpt = _tampered(run_dir(cfg, TINY) / "checkpoint.zip", tmp_path / "tampered.zip", member, _Payload(marker))
+    model = new_model(_venv(), cfg, TINY)
+    load_checkpoint(model, ckpt)
+    assert not marker.exists(), "the payload ran"
+    assert model.num_timesteps == 256
+    with zipfile.ZipFile(ckpt) as z:  # the control: SB3's own decoding of that member would have run it
+        raw = z.read(member)
+    json_to_data(raw.decode()) if member == "data" else torch.load(io.BytesIO(raw), weights_only=False)
+    assert marker.exists()
+
+
+def test_resume_refuses_a_checkpoint_of_other_settings(tiny_run):
+    cfg, _ = tiny_run
+    other = replace(TINY, n_steps=128)
+    with pytest.raises(FormatError, match=r"other settings \(n_steps 64 != 128\)"):
+        load_checkpoint(new_model(_venv(other), cfg, other), run_dir(cfg, TINY) / "checkpoint.zip")
 
 
 def test_named_source_missing_is_a_clear_error(tmp_path, monkeypatch):
