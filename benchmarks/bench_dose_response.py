@@ -1,0 +1,232 @@
+"""Benchmark: does the downstream score fall as the reconstruction error grows? (issue 13, item 1)
+
+The ground-truth clip of each relocate task (`envs.tasks.synth_clip`) is degraded by one controlled error at a
+time, at five levels, before retargeting (`envs.tasks.retarget_clip`):
+
+| axis | error | levels |
+|---|---|---|
+| offset | smooth random drift of the hand relative to the object (hand translation; RMS norm = level) | 0-40 mm |
+| jitter | independent per-frame hand translation noise (RMS norm = level) | 0-10 mm |
+| object | smooth object pose error: translation (RMS norm = level) and rotation (RMS angle = level) | 0-20 mm, 0-15 deg |
+| fingers | smooth per-joint rotation error of the 15 finger joints (RMS angle = level, random axes) | 0-15 deg |
+
+"Smooth" is a cubic spline through independent Gaussian knots every `KNOT_S` seconds, scaled so that its RMS over
+the clip is exactly the level (so the level is the error's size, whatever the draw). For each level this reports
+the degraded clips' reconstruction metrics against the ground truth (hand MPJPE [mm] in the world frame, the
+hand-object offset error [mm], object ADD-S [mm], means over the clip and tasks) and open-loop replay SR@10 [%]
+(zero residual action, `--episodes` evaluation episodes as `benchmarks/bench_replay.py`) on every task, averaged
+over `--draws` independent draws. `--ppo` also trains PPO at the default budget (`dhoi-bench rl` settings) along
+the offset axis on `--ppo-tasks` with `--ppo-seeds` seeds (long: ~5 min per run on 2 cores).
+
+    .venv/bin/python benchmarks/bench_dose_response.py [--draws 2] [--episodes 20] [--ppo]
+
+Writes `leaderboards/dose_response_synth.{md,csv,png}`.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import io
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+from scipy.spatial.transform import Rotation
+
+warnings.filterwarnings("ignore", message=".*reward functions were updated.*")
+
+from dhoi_bench.core.files import atomic_write_bytes  # noqa: E402
+from dhoi_bench.envs.tasks import TASKS, retarget_clip, synth_clip  # noqa: E402
+from dhoi_bench.rl import evaluate_policy, git_commit  # noqa: E402
+
+KNOT_S = 1.0
+AXES: dict[str, tuple[float, ...]] = {
+    "offset": (0.0, 10.0, 20.0, 30.0, 40.0),      # mm
+    "jitter": (0.0, 2.5, 5.0, 7.5, 10.0),         # mm
+    "object": (0.0, 5.0, 10.0, 15.0, 20.0),       # mm; the rotation is 0.75 deg per mm (0-15 deg)
+    "fingers": (0.0, 3.75, 7.5, 11.25, 15.0),     # deg
+}
+UNITS = {"offset": "mm", "jitter": "mm", "object": "mm / deg", "fingers": "deg"}
+OBJECT_DEG_PER_MM = 0.75
+
+
+def smooth_noise(rng: np.random.Generator, T: int, fps: float, dims: int, rms: float) -> np.ndarray:
+    """(T, dims) cubic spline through Gaussian knots every KNOT_S s, scaled to RMS vector norm `rms`."""
+    n = max(2, int(np.ceil(T / fps / KNOT_S)) + 1)
+    knots = np.linspace(0, T - 1, n)
+    x = CubicSpline(knots, rng.normal(size=(n, dims)))(np.arange(T))
+    norm = np.sqrt(np.mean(np.sum(x ** 2, axis=1)))
+    return x * (rms / max(norm, 1e-12))
+
+
+def degrade(traj, axis: str, level: float, rng: np.random.Generator):
+    """`traj` (world-frame HOITrajectory) with one error of `axis` at `level` (module docstring)."""
+    T, fps = traj.num_frames, traj.fps
+    if level == 0:
+        return traj
+    if axis == "offset":
+        return dataclasses.replace(traj, hand_trans=traj.hand_trans + 1e-3 * smooth_noise(rng, T, fps, 3, level))
+    if axis == "jitter":
+        e = rng.normal(size=(T, 3))
+        e *= level / np.sqrt(np.mean(np.sum(e ** 2, axis=1)))
+        return dataclasses.replace(traj, hand_trans=traj.hand_trans + 1e-3 * e)
+    if axis == "object":
+        dt = 1e-3 * smooth_noise(rng, T, fps, 3, level)
+        dR = Rotation.from_rotvec(smooth_noise(rng, T, fps, 3, np.radians(OBJECT_DEG_PER_MM * level))).as_matrix()
+        return dataclasses.replace(traj, obj_rotmat=dR @ traj.obj_rotmat, obj_trans=traj.obj_trans + dt)
+    if axis == "fingers":
+        rot = traj.hand_rotmats.copy()
+        e = smooth_noise(rng, T, fps, 45, np.radians(level) * np.sqrt(15)).reshape(T, 15, 3)  # RMS per joint = level
+        rot[:, 1:] = Rotation.from_rotvec(e.reshape(-1, 3)).as_matrix().reshape(T, 15, 3, 3) @ rot[:, 1:]
+        return dataclasses.replace(traj, hand_rotmats=rot)
+    raise ValueError(axis)
+
+
+def clip_metrics(layer, model_points: np.ndarray, deg, gt) -> dict[str, float]:
+    """Mean hand MPJPE, hand-object offset error and ADD-S [mm] of a degraded clip against its ground truth."""
+    from dhoi_bench.core.eval.evaluate import hand_outputs
+    from dhoi_bench.core.eval.metrics import adds_per_frame, hand_object_offset_error_per_frame
+
+    jp, _ = hand_outputs(layer, deg)
+    jg, _ = hand_outputs(layer, gt)
+    return {"mpjpe_mm": 1e3 * float(np.mean(np.linalg.norm(jp - jg, axis=-1))),
+            "ho_offset_mm": 1e3 * float(np.mean(hand_object_offset_error_per_frame(jp[:, 0], deg.obj_trans, jg[:, 0], gt.obj_trans))),
+            "adds_mm": 1e3 * float(np.mean(adds_per_frame(deg.obj_rotmat, deg.obj_trans, gt.obj_rotmat, gt.obj_trans, model_points)))}
+
+
+def replay_sr10(task: str, ref, episodes: int, tmp: Path) -> float:
+    path = tmp / f"{task}.npz"
+    ref.save(path)
+    return 100 * float(evaluate_policy(lambda obs: np.zeros(30), task, path, "residual", episodes)["sr10"])
+
+
+def ppo_sr10(task: str, ref, seed: int, tmp: Path) -> float:
+    from dhoi_bench.configs import RlConfig
+    from dhoi_bench.rl import train_policy
+
+    path = tmp / f"{task}-ppo.npz"
+    ref.save(path)
+    row = train_policy(RlConfig(task=task, source=str(path), seed=seed, out=tmp / "rl", results=tmp / "policy.csv",
+                                progress=False))
+    return 100 * float(row["sr10"])
+
+
+def plot(rows: list[dict], out: Path) -> None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("bench_dose_response: matplotlib is not installed; no plot")
+        return
+    fig, axes = plt.subplots(1, len(AXES), figsize=(4 * len(AXES), 3.2), squeeze=False)
+    for ax, axis in zip(axes[0], AXES):
+        rs = [r for r in rows if r["axis"] == axis]
+        ax.plot([r["level"] for r in rs], [r["replay_sr10"] for r in rs], "o-", label="open-loop replay")
+        if any(np.isfinite(r.get("ppo_sr10", np.nan)) for r in rs):
+            ax.plot([r["level"] for r in rs], [r.get("ppo_sr10", np.nan) for r in rs], "s--", label="PPO")
+        ax.set_xlabel(f"{axis} error [{UNITS[axis]}]")
+        ax.set_ylabel("SR@10 [%] (mean over tasks)")
+        ax.set_ylim(-5, 105)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, metadata={"Software": None})
+    plt.close(fig)
+    atomic_write_bytes(out / "dose_response_synth.png", lambda f: f.write(buf.getvalue()))
+
+
+def main() -> None:
+    import trimesh
+
+    from dhoi_bench.core.hand.mano import ManoLayer, load_mano
+    from dhoi_bench.core.world.objects import load_object
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--tasks", nargs="+", default=list(TASKS))
+    ap.add_argument("--axes", nargs="+", default=list(AXES), choices=list(AXES))
+    ap.add_argument("--draws", type=int, default=2)
+    ap.add_argument("--episodes", type=int, default=20)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--ppo", action="store_true", help="also train PPO along the offset axis (long)")
+    ap.add_argument("--ppo-tasks", nargs="+", default=["relocate_mug", "relocate_sugar_box", "relocate_mustard_bottle",
+                                                       "relocate_potted_meat_can"])
+    ap.add_argument("--ppo-seeds", type=int, default=2)
+    ap.add_argument("--ppo-levels", nargs="+", type=float, default=[0.0, 10.0, 20.0, 40.0])
+    ap.add_argument("--out", type=Path, default=Path("leaderboards"))
+    args = ap.parse_args()
+
+    clips = {task: synth_clip(task) for task in args.tasks}
+    layers = {side: ManoLayer(load_mano(None, side=side)).double() for side in {c.side for c in clips.values()}}
+    points = {task: np.asarray(trimesh.sample.sample_surface(load_object(TASKS[task]), 2000, seed=0)[0])
+              for task in args.tasks}
+    rows: list[dict] = []
+    base: dict | None = None
+    with tempfile.TemporaryDirectory() as tmpdir:
+        tmp = Path(tmpdir)
+        for axis in args.axes:
+            for level in AXES[axis]:
+                if level == 0 and base is not None:
+                    rows.append({**base, "axis": axis})
+                    continue
+                per_task = {}
+                mets, srs = [], []
+                for task in args.tasks:
+                    vals = []
+                    for d in range(args.draws if level else 1):
+                        rng = np.random.default_rng([args.seed, list(AXES).index(axis), int(level * 100), list(TASKS).index(task), d])
+                        deg = degrade(clips[task], axis, level, rng)
+                        mets.append(clip_metrics(layers[deg.side], points[task], deg, clips[task]))
+                        vals.append(replay_sr10(task, retarget_clip(task, deg), args.episodes, tmp))
+                    per_task[task] = float(np.mean(vals))
+                    srs.append(per_task[task])
+                row = {"axis": axis, "level": level, **{k: float(np.mean([m[k] for m in mets])) for k in mets[0]},
+                       "replay_sr10": float(np.mean(srs)), **{f"replay_{t.removeprefix('relocate_')}": v for t, v in per_task.items()}}
+                if args.ppo and axis == "offset" and level in args.ppo_levels:
+                    sr = []
+                    for task in args.ppo_tasks:
+                        rng = np.random.default_rng([args.seed, 0, int(level * 100), list(TASKS).index(task), 0])
+                        ref = retarget_clip(task, degrade(clips[task], axis, level, rng))
+                        sr += [ppo_sr10(task, ref, s, tmp) for s in range(args.ppo_seeds)]
+                    row["ppo_sr10"] = float(np.mean(sr))
+                if level == 0:
+                    base = {k: v for k, v in row.items() if k != "axis"}
+                rows.append(row)
+                print(f"{axis:8s} {level:6.2f}  MPJPE {row['mpjpe_mm']:6.1f}  offset {row['ho_offset_mm']:6.1f}  "
+                      f"ADD-S {row['adds_mm']:6.1f}  replay SR@10 {row['replay_sr10']:5.1f}  "
+                      + " ".join(f"{v:4.0f}" for v in per_task.values()), flush=True)
+
+    short = [t.removeprefix("relocate_") for t in args.tasks]
+    lines = ["# Dose-response of the downstream score (generated by `benchmarks/bench_dose_response.py`, do not edit)", "",
+             f"Commit {git_commit()[:7]}; `.venv/bin/python benchmarks/bench_dose_response.py --draws {args.draws} "
+             f"--episodes {args.episodes}{' --ppo' if args.ppo else ''}`. The ground-truth clip of each task degraded "
+             "by one error at a time (see the script's docstring), retargeted and replayed open loop (zero residual, "
+             f"{args.episodes} evaluation episodes, mean of {args.draws} draws per level). Metrics against the "
+             "ground truth, means over frames and tasks [mm]; SR@10 [%].", "",
+             "| axis | level | MPJPE | H-O offset | ADD-S | replay SR@10 (mean) | " + " | ".join(short)
+             + (" | PPO SR@10 |" if args.ppo else " |"),
+             "|---|---:|---:|---:|---:|---:|" + "---:|" * len(short) + ("---:|" if args.ppo else "")]
+    for r in rows:
+        lines.append(f"| {r['axis']} | {r['level']:g} {UNITS[r['axis']].split(' ')[0]} | {r['mpjpe_mm']:.1f} | {r['ho_offset_mm']:.1f} | "
+                     f"{r['adds_mm']:.1f} | {r['replay_sr10']:.1f} | "
+                     + " | ".join(f"{r[f'replay_{s}']:.0f}" for s in short)
+                     + (f" | {r['ppo_sr10']:.1f} |" if args.ppo and 'ppo_sr10' in r else (" | |" if args.ppo else " |")))
+    text = "\n".join(lines) + "\n"
+    args.out.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(args.out / "dose_response_synth.md", lambda f: f.write(text.encode()))
+    buf = io.StringIO()
+    fields = sorted({k for r in rows for k in r}, key=lambda k: list(rows[0]).index(k) if k in rows[0] else 99)
+    w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
+    w.writeheader()
+    w.writerows({k: (f"{v:.2f}" if isinstance(v, float) else v) for k, v in r.items()} for r in rows)
+    atomic_write_bytes(args.out / "dose_response_synth.csv", lambda f: f.write(buf.getvalue().encode()))
+    plot(rows, args.out)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
