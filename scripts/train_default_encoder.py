@@ -1,7 +1,7 @@
 """Train the offline default visual encoder (`dhoi_bench.core.inputs.features.DefaultEncoder`) on the built-in renders.
 
-Reproduce the shipped weights `core/assets/default_encoder.pt` (about 3.5 min of training + 10 s of loading on 2 shared CPU cores; held-out hand IoU 0.81,
-object IoU 0.87) with:
+Reproduce the shipped weights `core/assets/default_encoder.pt` (about 2 min of training + 20 s of loading on 2 shared CPU cores; held-out hand IoU 0.80,
+object IoU 0.83, on the data of the opposed-thumb grasps) with:
 
     .venv/bin/python scripts/train_default_encoder.py --dataset data/synth --out core/assets/default_encoder.pt \
         --clips 48 --frames-per-clip 12 --steps 600 --batch 16 --crop 80 --seed 0 --threads 2
