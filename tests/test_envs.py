@@ -1,6 +1,9 @@
 """Contract tests of the relocate tasks (dhoi_bench.envs), parametrised over every registered task."""
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -21,7 +24,10 @@ TASKS = list(E.TASK_NAMES)
 
 @pytest.fixture(scope="session")
 def cache_dir(tmp_path_factory):
-    return tmp_path_factory.mktemp("dhoi-cache")
+    """A fresh cache, or `$DHOI_BENCH_TEST_CACHE` (benchmarks/bench_mutation.py: references built once by the
+    unmutated code, reused by every mutant)."""
+    shared = os.environ.get("DHOI_BENCH_TEST_CACHE")
+    return Path(shared) if shared else tmp_path_factory.mktemp("dhoi-cache")
 
 
 @pytest.fixture(scope="session")

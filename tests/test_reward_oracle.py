@@ -13,6 +13,8 @@ free joint). `test_replay_rewards_match_oracle_under_real_physics` checks the sa
 from __future__ import annotations
 
 import copy
+import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -37,7 +39,10 @@ FINGERS = np.array([n in C.FINGER_JOINTS for n in C.ADROIT_JOINTS])
 
 @pytest.fixture(scope="module")
 def cache_dir(tmp_path_factory):
-    return tmp_path_factory.mktemp("dhoi-cache-oracle")
+    """A fresh cache, or `$DHOI_BENCH_TEST_CACHE` (benchmarks/bench_mutation.py: references built once by the
+    unmutated code, reused by every mutant)."""
+    shared = os.environ.get("DHOI_BENCH_TEST_CACHE")
+    return Path(shared) if shared else tmp_path_factory.mktemp("dhoi-cache-oracle")
 
 
 @pytest.fixture(scope="module")
@@ -274,10 +279,11 @@ def test_tips_term_switches_at_one_centimetre(reference, cache_dir, frozen, d_ob
         assert info["reward_tips"] < 4.0  # fingertip error > 0: the exp factor is exercised
 
 
-@pytest.mark.parametrize("case", ["lifted", "object_low", "reference_low", "on_table"])
+@pytest.mark.parametrize("case", ["lifted", "object_low", "reference_low", "reference_at_2cm", "on_table"])
 def test_lift_term_conditions(reference, cache_dir, frozen, case):
     """2.5 only if the object has risen > 2 cm, its reference has risen > 2 cm, and it is off the table; each
-    condition is put 1 mm on the wrong side of its boundary on its own."""
+    condition is put 1 mm on the wrong side of its boundary on its own (the reference also exactly at 2 cm: "> 2 cm"
+    is strict)."""
     env = make(reference, cache_dir)
     s = Script(env, seed=2)
     plan = s.plan
@@ -288,9 +294,13 @@ def test_lift_term_conditions(reference, cache_dir, frozen, case):
     shift = np.zeros(3)
     if case == "object_low":  # hand and object together down to a rise of 1.9 cm
         shift[2] = s.z0 + 0.019 - plan.obj_com[j, 2]
-    elif case == "reference_low":  # the reference frame j edited to a rise of 1.9 cm, object stays at 2.1 cm
+    elif case in ("reference_low", "reference_at_2cm"):  # frame j's reference edited to a rise of 1.9 / 2.0 cm
         obj_com = plan.obj_com.copy()
-        obj_com[j, 2] = plan.obj_com[0, 2] + 0.019
+        if case == "reference_low":
+            obj_com[j, 2] = plan.obj_com[0, 2] + 0.019
+        else:  # frames 0 and j at heights 0 and 0.02: a rise of exactly 0.02 in float64 (frame 0 is used only here)
+            obj_com[0, 2], obj_com[j, 2] = 0.0, 0.02
+            assert obj_com[j, 2] - obj_com[0, 2] == 0.02
         env.plan = Plan(**{**plan.__dict__, "obj_com": obj_com})
         shift[2] = s.z0 + 0.021 - plan.obj_com[j, 2]
     elif case == "lifted":
@@ -317,7 +327,7 @@ def test_lift_term_conditions(reference, cache_dir, frozen, case):
     assert raw.on_table == (case == "on_table")
     assert (info["reward_lift"] == 2.5) == (case == "lifted")
     assert info["object_rise"] == pytest.approx(raw.com[2] - s.z0, abs=1e-12)
-    if case in ("lifted", "reference_low"):
+    if case in ("lifted", "reference_low", "reference_at_2cm"):
         assert raw.com[2] - s.z0 == pytest.approx(0.021, abs=1e-9)
     elif case == "object_low":
         assert raw.com[2] - s.z0 == pytest.approx(0.019, abs=1e-9)
