@@ -136,7 +136,7 @@ def test_hand_rotation_split_follows_the_view(fixture):
     across the viewing ray is surer of its in-plane rotation, one pointing along the ray of its out-of-plane one."""
     gts, layers = fixture
     emp_in, emp_out, ana_in, ana_out = [], [], [], []
-    for seed in range(4):
+    for seed in range(12):
         est = E.SimulatedEstimator(E.EstimatorProfile("h", hand=E.HandNoise(**HAND)), seed, layers)
         for gt in gts:
             y = est.estimate(gt, *_zeros(gt))
@@ -149,8 +149,11 @@ def test_hand_rotation_split_follows_the_view(fixture):
             cin = np.einsum("ti,tij,tj->t", ray, C, ray)
             ana_in.append(cin.mean())
             ana_out.append(((np.trace(C, axis1=1, axis2=2) - cin) / 2).mean())
-    assert np.mean(emp_in) == pytest.approx(np.mean(ana_in), rel=0.3)
-    assert np.mean(emp_out) == pytest.approx(np.mean(ana_out), rel=0.3)
+    # Monte Carlo check: the slow error is nearly constant within a clip, so each (seed, clip) square is one
+    # heavy-tailed draw (0.1-7x its expectation); the mean must match within 3 standard errors
+    for emp, ana in ((emp_in, ana_in), (emp_out, ana_out)):
+        se = np.std(emp, ddof=1) / np.sqrt(len(emp))
+        assert abs(np.mean(emp) - np.mean(ana)) < 3 * se + 0.1 * np.mean(ana), (np.mean(emp), np.mean(ana), se)
     # dose-response on the view: turn one frame's hand so its wrist-to-middle axis lies across / along the ray
     gt, layer = gts[0], layers[gts[0].side]
     est = E.SimulatedEstimator(E.EstimatorProfile("h", hand=E.HandNoise(**HAND)), 0, layers)

@@ -52,7 +52,8 @@ def test_recon_png_strip_rows_are_the_chosen_frames(tiny_synth, estimates, short
 
     out = tmp_path / "strip.png"
     assert main(["viz", "recon", "--root", str(tiny_synth), "--clip", short_clip.clip_id, "--sources", "gt", "input",
-                 "--source-dirs", str(estimates), "--frames", "0", "30", "60", "--out", str(out), "--no-progress"]) == 0
+                 "--source-dirs", str(estimates), "--frames", "0", str(short_clip.num_frames // 2),
+                 str(short_clip.num_frames - 1), "--out", str(out), "--no-progress"]) == 0
     with Image.open(out) as im:
         assert im.size == (2 * W, 3 * H)
 
