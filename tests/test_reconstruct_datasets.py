@@ -300,3 +300,25 @@ def test_hot3d_without_object_models_is_one_line(hot3d_root, checkpoint, tmp_pat
                str(tmp_path / "none"), "--checkpoint", str(checkpoint), "--out", str(tmp_path / "r")])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and err.count("\n") == 0 and "--models" in err
+
+
+def test_hot3d_simulated_estimates_use_the_datasets_own_mesh(hot3d_root, checkpoint, tmp_path, capsys):
+    """Without --estimates, the simulated hot3d profile estimates a HOT3D object that is not in the catalog
+    (`hot3d_000003`) from the dataset's own mesh (surface samples, diameter; no symmetry): the run completes, and
+    the input row's object error is of the profile's size (ADD-S@0.3 above 0), not a lookup failure."""
+    from dhoi_bench.core.data.hot3d import HOT3D
+    from dhoi_bench.core.inputs.estimator_profiles import object_surface, symmetry_rotations
+
+    base, _, mesh = hot3d_root
+    name = list(HOT3D(base / "train_aria"))[0].object_name
+    assert name.startswith("hot3d_")
+    pts, _, diam = object_surface(name, mesh=mesh)
+    assert np.all(np.abs(pts) <= np.array([0.035, 0.025, 0.06]) + 1e-9)  # samples on the 7 x 5 x 12 cm box
+    assert diam == pytest.approx(np.linalg.norm([0.07, 0.05, 0.12]), rel=1e-6)
+    assert symmetry_rotations(name).shape == (0, 3, 3)
+    out = tmp_path / "rec"
+    assert main(["reconstruct", "--dataset", "hot3d", "--root", str(base / "train_aria"), "--checkpoint",
+                 str(checkpoint), "--out", str(out)]) == 0
+    rows = json.loads((out / "metrics.json").read_text())["rows"]
+    assert "W-MPJPE [cm]" in capsys.readouterr().out
+    assert rows["input estimates"]["adds_auc30"] is not None

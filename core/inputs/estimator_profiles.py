@@ -510,11 +510,28 @@ def _surface_cached(key: tuple, n: int) -> tuple[np.ndarray, np.ndarray, float]:
             diameter(mesh))
 
 
-def object_surface(object_name: str, root: str | Path | None = None, n: int = 64
+def object_surface(object_name: str, root: str | Path | None = None, n: int = 64, mesh=None
                    ) -> tuple[np.ndarray, np.ndarray, float]:
-    """(points (n, 3), outward normals (n, 3), diameter [m]) of the object's mesh (`objects.load_object`):
-    surface samples (object frame, fixed seed) and the largest vertex distance."""
+    """(points (n, 3), outward normals (n, 3), diameter [m]) of the object's mesh (`objects.load_object`, or
+    `mesh` when given: a dataset's own mesh of an object outside the catalog, e.g. HOT3D's): surface samples
+    (object frame, fixed seed) and the largest vertex distance."""
+    if mesh is not None:
+        import trimesh
+        from dhoi_bench.core.world.objects import diameter
+        pts, fid = trimesh.sample.sample_surface(mesh, n, seed=0)
+        return (np.asarray(pts, dtype=np.float64), np.asarray(mesh.face_normals, dtype=np.float64)[fid],
+                diameter(mesh))
     return _surface_cached((object_name, None if root is None else str(root)), n)
+
+
+def _catalog_symmetry(object_name: str) -> str | None:
+    """The catalog's symmetry class of `object_name`; None for an object outside the catalog (a dataset's own
+    object, e.g. HOT3D's), which is then treated as having no symmetry."""
+    from dhoi_bench.core.world.objects import UnknownObjectError, get_spec
+    try:
+        return get_spec(object_name).symmetry
+    except UnknownObjectError:
+        return None
 
 
 def object_image_jacobian(R: np.ndarray, t: np.ndarray, points: np.ndarray, normals: np.ndarray,
@@ -534,16 +551,16 @@ def object_image_jacobian(R: np.ndarray, t: np.ndarray, points: np.ndarray, norm
 # ------------------------------------------------------------------------------------------------ symmetries
 def continuous_symmetry_axis(object_name: str) -> np.ndarray | None:
     """(3,) object-frame axis of a continuous symmetry (catalog `SYM_AXIAL`: z), else None."""
-    from dhoi_bench.core.world.objects import SYM_AXIAL, get_spec
-    return np.array([0.0, 0.0, 1.0]) if get_spec(object_name).symmetry == SYM_AXIAL else None
+    from dhoi_bench.core.world.objects import SYM_AXIAL
+    return np.array([0.0, 0.0, 1.0]) if _catalog_symmetry(object_name) == SYM_AXIAL else None
 
 
 def symmetry_rotations(object_name: str) -> np.ndarray:
     """(G, 3, 3) the non-identity elements of the object's discrete symmetry group (object frame), from the
     catalog: box (D2) 180 deg about x, y, z; square box (D4) 90/180/270 deg about z and the four 180-deg turns
     about horizontal axes; flat flipping object 180 deg about y; (0, 3, 3) for no or only continuous symmetry."""
-    from dhoi_bench.core.world.objects import SYM_BOX, SYM_FLIP, SYM_SQUARE_BOX, get_spec
-    sym = get_spec(object_name).symmetry
+    from dhoi_bench.core.world.objects import SYM_BOX, SYM_FLIP, SYM_SQUARE_BOX
+    sym = _catalog_symmetry(object_name)
     half = lambda axis: Rotation.from_rotvec(np.pi * np.asarray(axis, float)).as_matrix()  # noqa: E731
     if sym == SYM_BOX:
         return np.stack([half([1, 0, 0]), half([0, 1, 0]), half([0, 0, 1])])

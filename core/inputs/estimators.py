@@ -226,7 +226,8 @@ class SimulatedEstimator:
         cam = camera_of(gt)
         rng = lambda k: stream(self.seed, gt.clip_id, k)  # noqa: E731
         R_h, trans, betas, valid_h = self._hand(gt, occ_h, tau, cam, rng)
-        R_o, t_o, valid_o = self._object(gt, occ_o, tau, cam, rng, getattr(clip, "root", None))
+        mesh = clip.object_mesh() if hasattr(clip, "object_mesh") else None
+        R_o, t_o, valid_o = self._object(gt, occ_o, tau, cam, rng, getattr(clip, "root", None), mesh)
         return gt.replace(hand_rotmats=R_h, hand_trans=trans, betas=betas, obj_rotmat=R_o, obj_trans=t_o,
                           contact=None, valid=valid_h & valid_o)
 
@@ -300,11 +301,11 @@ class SimulatedEstimator:
         R, trans = _fill_gaps(valid, R, trans[:, None], n.fill)
         return R, trans[:, 0], betas, valid
 
-    def object_posterior(self, gt: HOITrajectory, occ: np.ndarray, root=None):
+    def object_posterior(self, gt: HOITrajectory, occ: np.ndarray, root=None, mesh=None):
         """The object's rotation / lateral error shape: (PosteriorShape over [omega (3), lateral (2)],
         lateral units (T, 2, 3) trajectory frame, visibility (T, N)) of `gt` under occlusion occ (T,)."""
         n = self.profile.obj
-        pts, nrm, _ = object_surface(gt.object_name, root)
+        pts, nrm, _ = object_surface(gt.object_name, root, mesh=mesh)
         R_cam, centre = camera_of(gt)
         J, vis = object_image_jacobian(gt.obj_rotmat, gt.obj_trans, pts, nrm, R_cam, centre)
         axis = continuous_symmetry_axis(gt.object_name)
@@ -319,12 +320,12 @@ class SimulatedEstimator:
         sigma = n.point_px * (1.0 + n.occlusion_gain * occ)
         return posterior(J, sigma, prior, np.repeat(w, 2, axis=1)), lat, vis
 
-    def _object(self, gt: HOITrajectory, occ: np.ndarray, tau: float, cam, rng, root=None):
+    def _object(self, gt: HOITrajectory, occ: np.ndarray, tau: float, cam, rng, root=None, mesh=None):
         n, T = self.profile.obj, gt.num_frames
         R_cam, centre = cam
         rot, dpos = np.zeros((T, 3)), np.zeros((T, 3))
         if n.rot_prior > 0 or n.lateral_prior > 0:
-            post, lat, _ = self.object_posterior(gt, occ, root)
+            post, lat, _ = self.object_posterior(gt, occ, root, mesh)
             z = smooth_noise(rng(21), T, 5, tau) + n.jitter * rng(22).standard_normal((T, 5))
             delta = np.einsum("tpq,tq->tp", post.S, z)
             rot, dpos = delta[:, :3], np.einsum("tk,tkc->tc", delta[:, 3:], lat)
@@ -332,7 +333,7 @@ class SimulatedEstimator:
         ray, depth, _ = ray_frames((gt.obj_trans - centre) @ R_cam.T)
         size_err = (1.0 + n.occlusion_gain * occ) * (n.size_px_slow * smooth_noise(rng(23), T, 1, tau)[:, 0]
                                                      + n.size_px_jitter * rng(24).standard_normal(T))
-        log_z = size_err * depth / (REFERENCE_FOCAL_PX * object_surface(gt.object_name, root)[2])
+        log_z = size_err * depth / (REFERENCE_FOCAL_PX * object_surface(gt.object_name, root, mesh=mesh)[2])
         dz = depth * np.expm1(log_z + n.occlusion_depth_bias * occ)
         dpos = dpos + (dz[:, None] * ray) @ R_cam
         ep = episodes(rng(27), n.gross, occ, n.event_occlusion_gain)
