@@ -27,8 +27,8 @@ that the snapshot's copy is back to the original bytes and this tree's files are
 
 Scope (`TARGETS`): `envs/relocate.py` whole except `render`/`close` (offscreen GL, tested in subprocesses outside
 the fast selection); in `dhoi_bench/rl.py` only `evaluate_policy` (rollouts and SR@10/5/3); in
-`dhoi_bench/leaderboard.py` the policy aggregation (`aggregate_policy`, `_stats`, `_source_key`, `_task_key`,
-`_fmt_cell`, `policy_tables`) and the per-source reconstruction metric (`source_metric`). Every cosmic-ray core
+`dhoi_bench/leaderboard.py` the policy aggregation (`aggregate_policy`, `aggregate_frame`, `order_tasks`,
+`order_sources`, `_stats`, `_source_key`, `_task_key`, `_fmt_cell`, `policy_tables`) and the per-source reconstruction metric (`source_metric`). Every cosmic-ray core
 operator is applied, except inside annotations (the three modules have `from __future__ import annotations`, so
 no annotation is ever evaluated: `Path | None` -> `Path + None` cannot change behaviour; counted apart) and except
 mutants that do not compile (cosmic-ray treats the `**` of `f(**kw)` and `{**d}` as a power operator). A module with
@@ -108,7 +108,8 @@ TARGETS: dict[str, Target] = {t.name: t for t in (
             "tests/test_mutation_killers.py",
             f"{ORACLE}::test_evaluate_policy_sr_on_real_env_with_scripted_final_states"), 1000),
     Target("leaderboard", "dhoi_bench/leaderboard.py", "dhoi_bench.leaderboard",
-           ("aggregate_policy", "_stats", "_source_key", "_task_key", "_fmt_cell", "policy_tables", "source_metric"),
+           ("aggregate_policy", "aggregate_frame", "order_tasks", "order_sources", "_stats", "_source_key", "_task_key",
+            "_fmt_cell", "policy_tables", "source_metric"),
            (), ("tests/test_leaderboard_aggregation.py", "tests/test_mutation_killers.py",
                 "tests/test_leaderboard.py"), 1000),
 )}

@@ -234,14 +234,18 @@ class RlConfig:
 class SweepConfig:
     tasks: tuple[str, ...] = _help("task names", default=("relocate_mug",))
     sources: tuple[str, ...] = _help("trajectory sources", default=("gt",))
-    seeds: tuple[int, ...] = _help("seeds", default=(0,))
+    seeds: tuple[int, ...] = _help("training seeds of every (task, source) cell; the sweep ends with their mean, "
+                                   "std and 95 %% bootstrap CI per cell, as `leaderboard` tabulates them (3 seeds: "
+                                   "the committed grid)", default=(0, 1, 2))
     ray_address: str | None = _help("Ray cluster address; local runs if omitted", default=None)
     timesteps: int = _help("PPO environment steps per run", default=200_000)
     eval_episodes: int = _help("final evaluation episodes per run", default=100)
     action_mode: Literal["residual", "absolute"] = _help("RelocateEnv action mode", default="residual")
     workers: int = _help("local worker processes (1 = sequential)", default=1)
-    out: Path = _help("root of the run directories", default=Path("runs/rl"))
-    results: Path = _help("results CSV (runs with a row there are skipped)", default=Path("runs/results/policy.csv"))
+    out: Path = _help("root of the run directories (each keeps its periodic evaluations, evaluations.csv: "
+                      "`leaderboard --runs`)", default=Path("runs/rl"))
+    results: Path = _help("results CSV (runs with a row there are skipped; the committed one is "
+                          "leaderboards/results/policy.csv)", default=Path("runs/results/policy.csv"))
 
     def __post_init__(self) -> None:
         for name in ("timesteps", "eval_episodes", "workers"):
@@ -258,6 +262,29 @@ class LeaderboardConfig:
     out: Path = _help("output directory (the committed tables: leaderboards)", default=Path("runs/leaderboard"))
     skip_bad_rows: bool = _help("build the tables even when some results rows cannot be read (they are "
                                 "skipped and counted); without it such a file is an error", default=False)
+    runs: Path = _help("root of the rl run directories (`rl --out`); their evaluations.csv (periodic evaluations) "
+                       "give the success-against-budget table, written when they exist", default=Path("runs/rl"))
+    budgets: tuple[int, ...] = _help("budgets of the success-against-budget table [environment steps]: the last "
+                                     "periodic evaluation at or before each (plus --budget-slack)",
+                                     default=(100_000, 300_000, 1_000_000))
+    budget_slack: int = _help("an evaluation up to this many steps past a budget still counts for it (PPO "
+                              "evaluates at the end of a 2048-step rollout: 'at 100k' runs at 100352) [steps]",
+                              default=2048)
+    bootstrap_resamples: int = _help("bootstrap resamples of each confidence interval", default=10_000)
+    bootstrap_seed: int = _help("seed of the bootstrap's numpy Generator (tables are deterministic)", default=0)
+    confidence: float = _help("confidence level of the percentile-bootstrap intervals", default=0.95)
+
+    def __post_init__(self) -> None:
+        if any(b <= 0 for b in self.budgets) or not self.budgets:
+            raise ValidationError(f"--budgets: got {list(self.budgets)}, expected one or more steps > 0")
+        if self.budget_slack < 0:
+            raise ValidationError(f"--budget-slack: got {self.budget_slack}, expected >= 0 [steps]")
+        if self.bootstrap_resamples < 100:
+            raise ValidationError(f"--bootstrap-resamples: got {self.bootstrap_resamples}, expected >= 100")
+        if self.bootstrap_seed < 0:
+            raise ValidationError(f"--bootstrap-seed: got {self.bootstrap_seed}, expected >= 0")
+        if not 0.0 < self.confidence < 1.0:
+            raise ValidationError(f"--confidence: got {self.confidence}, expected a fraction in (0, 1), e.g. 0.95")
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,10 @@
 """Leaderboard tables (markdown, CSV, LaTeX) and a success-vs-MPJPE plot, built from stored results.
 
-Inputs under the results directory (`--results`, default `leaderboards/results/`):
+Success against the training budget, read from the runs' periodic evaluations, is `dhoi_bench.budget`
+(`dhoi-bench leaderboard` writes it beside these tables when the run directories hold the evaluations).
+
+Inputs under the results directory (`--results`, default `runs/results/`; the committed ones are
+`leaderboards/results/`):
 - `*.csv` directly in it with the policy header (`dhoi_bench.results.RESULT_COLUMNS`), e.g. `policy.csv` that
   `dhoi-bench rl` / `sweep` append to. Other CSV files are ignored with a message.
 - `reconstruction/*.json`, each in the format `dhoi-bench reconstruct` writes to `runs/.../metrics.json`:
@@ -8,7 +12,7 @@ Inputs under the results directory (`--results`, default `leaderboards/results/`
   `reconstruction/synth.json`). The dataset is the file's "dataset" key, else its file name without `.json`.
   A (dataset, method) pair given twice is an error.
 
-Outputs under `--out` (default `leaderboards/`):
+Outputs under `--out` (default `runs/leaderboard/`; the committed tables are in `leaderboards/`):
 - `reconstruction_<dataset>.{md,csv,tex}`: one table per dataset present in the results, in that dataset's
   blocks (`dhoi_bench.core.eval.evaluate.DATASET_TABLES`): the paper's columns for it (DexYCB, and the built-in
   data in its layout: MPJPE, PA-MPJPE, AUC of the PA errors, ACCEL; HO3D-v2: PA, AUC, PA-V, AUC-V, F@5, F@15,
@@ -22,10 +26,15 @@ Outputs under `--out` (default `leaderboards/`):
   block.
 - `policy_sr10.{md,csv,tex}` (and `_sr5`, `_sr3`): one table per (action mode, budget); one row per trajectory
   source (gt, input, smoothing, dynamichoi, then others by name), one column per task present plus the mean;
-  cells are success [%] as mean +- sample std over seeds (only the mean with one seed). A (task, source, seed,
-  mode, budget) run given more than once counts once (its last row in file order). The mean column averages,
-  per seed, the success over all the table's tasks, then gives mean +- std over the seeds that have every task
-  ("-" if none). The CSV is in long form (one line per table cell, numbers unrounded to 4 decimals).
+  cells are success [%] over training seeds as "mean ± std [low, high]": the sample std and a 95 % percentile
+  bootstrap interval of the mean (`dhoi_bench.stats`: 10,000 resamples, numpy Generator seed 0, so tables are
+  deterministic); a cell with one seed is "mean (n=1)", with no spread and no interval. A (task, source, seed,
+  mode, budget) run given more than once counts once (its last row in file order). The mean column is the mean
+  over the table's tasks of the task means (only for a source with every task, "-" otherwise), its std
+  sqrt(sum of the task variances) / tasks, and its interval resamples the seeds within each task, then
+  averages over tasks (`stats.mean_over_tasks_stats`). The CSV is in long form: one line per table cell with
+  `<metric>_mean_pct`, `_std_pct`, `_ci_low_pct`, `_ci_high_pct` (unrounded to 4 decimals, empty without a
+  spread) and `n_seeds` (for the mean: the fewest seeds of any task).
 - `policy_vs_mpjpe.png`: mean SR@10 against the source's hand MPJPE and, when the results report it, its
   hand-object offset (gt = 0 mm; input/smoothing/dynamichoi from the reconstruction rows of dataset "synth", else
   the first dataset by name), one line per (mode, budget); needs matplotlib (skipped with a message otherwise).
@@ -35,18 +44,18 @@ every number has a fixed format.
 """
 from __future__ import annotations
 
-import csv
 import io
 import json
-from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from dhoi_bench.core.errors import FormatError, MissingFileError
-from dhoi_bench.core.trajectory import atomic_write_bytes
 from dhoi_bench.results import RUN_KEY, read_results, results_frame
+from dhoi_bench.stats import BootstrapConfig, CellStats, cell_stats, format_cell, mean_over_tasks_stats
+from dhoi_bench.tables import csv_text, latex_table, markdown_table, write_bytes, write_text
 
 SOURCE_ORDER: tuple[str, ...] = ("gt", "input", "smoothing", "dynamichoi")
 SR_METRICS: tuple[tuple[str, str], ...] = (("sr10", "SR@10"), ("sr5", "SR@5"), ("sr3", "SR@3"))
@@ -88,10 +97,12 @@ def load_reconstruction(results: Path) -> dict[str, dict[str, dict[str, float]]]
     return out
 
 
-def load_policy(results: Path, skip_bad_rows: bool = False) -> tuple[list[dict[str, Any]], list[str]]:
+def load_policy(results: Path, skip_bad_rows: bool = False,
+                quiet: bool = False) -> tuple[list[dict[str, Any]], list[str]]:
     """(policy rows of every results CSV directly under `results`, files by name, rows in file order; the lines
-    skipped). A CSV whose first line is another table's header is ignored with a message; an empty, binary or
-    damaged policy file is a `FormatError` (with `skip_bad_rows`, its unreadable rows are skipped instead)."""
+    skipped). A CSV whose first line is another table's header is ignored with a message (none when `quiet`); an
+    empty, binary or damaged policy file is a `FormatError` (with `skip_bad_rows`, its unreadable rows are skipped
+    instead)."""
     rows: list[dict[str, Any]] = []
     skipped: list[str] = []
     for path in sorted(Path(results).glob("*.csv")):
@@ -102,7 +113,8 @@ def load_policy(results: Path, skip_bad_rows: bool = False) -> tuple[list[dict[s
         except UnicodeDecodeError:
             foreign = False  # binary: read_results reports it
         if foreign:
-            print(f"leaderboard: {path} is not a policy results file (header {first[:60].decode()!r}); ignored")
+            if not quiet:
+                print(f"leaderboard: {path} is not a policy results file (header {first[:60].decode()!r}); ignored")
             continue
         got = read_results(path, skip_bad_rows=skip_bad_rows)
         if not got.rows and not got.skipped:
@@ -111,44 +123,6 @@ def load_policy(results: Path, skip_bad_rows: bool = False) -> tuple[list[dict[s
         rows += got.rows
         skipped += got.skipped
     return rows, skipped
-
-
-# -------------------------------------------------------------------------------------------- formatting
-def _latex_escape(text: str) -> str:
-    for a, b in (("\\", r"\textbackslash{}"), ("&", r"\&"), ("%", r"\%"), ("$", r"\$"), ("#", r"\#"),
-                 ("_", r"\_"), ("{", r"\{"), ("}", r"\}"), ("~", r"\textasciitilde{}"), ("^", r"\^{}")):
-        text = text.replace(a, b)
-    return text.replace(r"\textbackslash\{\}", r"\textbackslash{}")
-
-
-def _markdown(columns: list[str], rows: list[list[str]], align_first_left: bool = True) -> str:
-    lines = ["| " + " | ".join(columns) + " |",
-             "|" + ("---|" if align_first_left else "---:|") + "---:|" * (len(columns) - 1)]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
-    return "\n".join(lines) + "\n"
-
-
-def _latex(columns: list[str], rows: list[list[str]], caption: str) -> str:
-    spec = "l" + "r" * (len(columns) - 1)
-    body = [r"\begin{table}[t]", r"\centering", rf"\caption{{{_latex_escape(caption)}}}",
-            rf"\begin{{tabular}}{{{spec}}}", r"\toprule",
-            " & ".join(_latex_escape(c) for c in columns) + r" \\", r"\midrule"]
-    body += [" & ".join(_latex_escape(c).replace("±", r"$\pm$") for c in r) + r" \\" for r in rows]
-    body += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
-    return "\n".join(body) + "\n"
-
-
-def _csv(columns: list[str], rows: list[list[str]]) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(columns)
-    w.writerows(rows)
-    return buf.getvalue()
-
-
-def _write(path: Path, text: str) -> Path:
-    atomic_write_bytes(path, lambda f: f.write(text.encode()))
-    return path
 
 
 # ---------------------------------------------------------------------------------------- reconstruction
@@ -190,8 +164,8 @@ def reconstruction_tables(recon: dict[str, dict[str, dict[str, float]]], out: Pa
                 rows += [(r.label, dict(r.values)) for r in reported if any(k in r.values for k in keys)]
             header = ["method"] + [label for _, label in b.columns]
             cells = [[name] + [_fmt_metric(k, vals.get(k)) for k in keys] for name, vals in rows]
-            md.append(f"\n## {b.title}\n\n" + _markdown(header, cells))
-            tex.append(_latex(header, cells, f"{title}: {b.title}"))
+            md.append(f"\n## {b.title}\n\n" + markdown_table(header, cells))
+            tex.append(latex_table(header, cells, f"{title}: {b.title}"))
         notes = ["AUC: area under the PCK curve (0-50 mm) of the Procrustes-aligned joint errors; RR-AUC: the same "
                  "of the root-relative errors; ACCEL in mm/frame^2; \"-\": not in the results file."]
         if reported:
@@ -204,9 +178,9 @@ def reconstruction_tables(recon: dict[str, dict[str, dict[str, float]]], out: Pa
                                                                   f"{r.values[k]:.6g}" for k in keys]
                 for r in reported]
         stem = out / f"reconstruction_{dataset}"
-        written.append(_write(stem.with_suffix(".md"), "".join(md)))
-        written.append(_write(stem.with_suffix(".csv"), _csv(["method", "source"] + keys, raw)))
-        written.append(_write(stem.with_suffix(".tex"), "\n".join(tex)))
+        written.append(write_text(stem.with_suffix(".md"), "".join(md)))
+        written.append(write_text(stem.with_suffix(".csv"), csv_text(["method", "source"] + keys, raw)))
+        written.append(write_text(stem.with_suffix(".tex"), "\n".join(tex)))
     return written
 
 
@@ -221,64 +195,108 @@ def _task_key(task: str) -> tuple[int, str]:
     return (TASK_NAMES.index(task) if task in TASK_NAMES else len(TASK_NAMES), task)
 
 
-def aggregate_policy(rows: list[dict[str, Any]], metric: str) -> dict[tuple[str, int], dict[str, Any]]:
-    """{(action_mode, timesteps): {"tasks": [...], "sources": [...], "cells": {(source, task|"mean"):
-    (mean, std | None, n_seeds)}}} with success in percent (see the module docstring), by pandas groupby over
-    the typed results frame (`dhoi_bench.results.results_frame`)."""
-    if not rows:
-        return {}
-    df = results_frame(rows).drop_duplicates(RUN_KEY, keep="last")  # the last row of a run wins
-    df = df.assign(value=100.0 * df[metric].astype("float64"))
-    out = {}
-    for (mode, steps), g in df.groupby(["action_mode", "timesteps"], sort=True):
-        tasks = sorted(g["task"].unique(), key=_task_key)
-        sources = sorted(g["source"].unique(), key=_source_key)
-        cells: dict[tuple[str, str], tuple[float, float | None, int]] = {
-            (source, task): _stats(c) for (source, task), c in g.groupby(["source", "task"])["value"]}
-        by_seed = g.pivot_table(index=["source", "seed"], columns="task", values="value", aggfunc="last")
-        complete = by_seed.reindex(columns=tasks).dropna()  # seeds that have every task of the table
-        for source, per_seed in complete[tasks].mean(axis=1).groupby(level="source"):
-            cells[(source, "mean")] = _stats(per_seed)
-        out[(mode, int(steps))] = {"tasks": tasks, "sources": sources, "cells": cells}
+def order_tasks(tasks) -> list[str]:
+    """The distinct task names in table order: the registered tasks' order, then others by name."""
+    return [str(t) for t in sorted(set(tasks), key=_task_key)]
+
+
+def order_sources(sources) -> list[str]:
+    """The distinct source names in table order: gt, input, smoothing, dynamichoi, then others by name."""
+    return [str(s) for s in sorted(set(sources), key=_source_key)]
+
+
+def aggregate_frame(df: pd.DataFrame, group: list[str],
+                    boot: BootstrapConfig = BootstrapConfig()) -> dict[tuple, dict[str, Any]]:
+    """Cells of a long frame of runs: {group values: {"tasks": [...], "sources": [...], "cells": {(source, task |
+    "mean"): CellStats}}}, groups sorted by value, tasks and sources in table order.
+
+    Args:
+        df: one row per run with the `group` columns and `source`, `task`, `seed`, `value` (the score, e.g. [%]).
+    A task cell is `stats.cell_stats` of its seeds' values (sorted by seed, so the bootstrap draws do not depend
+    on the row order); a source's "mean" cell is `stats.mean_over_tasks_stats` over every task of the group, and
+    is absent when the source lacks one of them.
+    """
+    out: dict[tuple, dict[str, Any]] = {}
+    for key, g in df.sort_values([*group, "source", "task", "seed"]).groupby(group, sort=True):
+        key = tuple(int(k) if isinstance(k, (int, np.integer)) else k for k in key)
+        tasks, sources = order_tasks(g["task"]), order_sources(g["source"])
+        values = {(str(s), str(t)): c.to_numpy(np.float64) for (s, t), c in g.groupby(["source", "task"])["value"]}
+        cells: dict[tuple[str, str], CellStats] = {k: _stats(v, boot) for k, v in values.items()}
+        for s in sources:
+            if all((s, t) in values for t in tasks):
+                cells[(s, "mean")] = mean_over_tasks_stats([values[(s, t)] for t in tasks], boot)
+        out[key] = {"tasks": tasks, "sources": sources, "cells": cells}
     return out
 
 
-def _stats(values: pd.Series) -> tuple[float, float | None, int]:
-    """(mean, sample std or None for one value, count)."""
-    n = int(values.size)
-    return float(values.mean()), (float(values.std(ddof=1)) if n > 1 else None), n
+def aggregate_policy(rows: list[dict[str, Any]], metric: str,
+                     boot: BootstrapConfig = BootstrapConfig()) -> dict[tuple[str, int], dict[str, Any]]:
+    """{(action_mode, timesteps): {"tasks", "sources", "cells": {(source, task | "mean"): CellStats}}} of `metric`
+    in percent over the seeds of each run (`aggregate_frame`; module docstring), from the typed results frame
+    (`dhoi_bench.results.results_frame`); the last row of a run (`RUN_KEY`) wins."""
+    if not rows:
+        return {}
+    df = results_frame(rows).drop_duplicates(RUN_KEY, keep="last")
+    df = df.assign(value=100.0 * df[metric].astype("float64"))
+    return aggregate_frame(df, ["action_mode", "timesteps"], boot)
 
 
-def _fmt_cell(cell: tuple[float, float | None, int] | None) -> str:
-    if cell is None:
-        return "-"
-    mean, std, _ = cell
-    return f"{mean:.1f}" if std is None else f"{mean:.1f} ± {std:.1f}"
+def _stats(values: np.ndarray, boot: BootstrapConfig = BootstrapConfig()) -> CellStats:
+    """Mean, sample std (None for one value), count and bootstrap CI of one cell (`stats.cell_stats`)."""
+    return cell_stats(values, boot)
 
 
-def policy_tables(rows: list[dict[str, Any]], out: Path) -> list[Path]:
+def _fmt_cell(cell: CellStats | None) -> str:
+    return format_cell(cell)
+
+
+def spread_note(boot: BootstrapConfig) -> str:
+    """The legend of the cells that every table of success over seeds carries."""
+    return (f"Cells: mean ± sample std [{100 * boot.confidence:g} % percentile-bootstrap CI] over training seeds "
+            f"({boot.resamples} resamples, numpy Generator seed {boot.seed}); \"(n=1)\": a single seed, no spread. "
+            "mean: the mean over the tasks of the task means, its std sqrt(sum of the task variances) / tasks, its "
+            "CI resampling the seeds within each task (`dhoi_bench.stats`); \"-\": no run.\n")
+
+
+def _seed_counts(g: dict[str, Any]) -> str:
+    ns = sorted({c.n_seeds for (s, t), c in g["cells"].items() if t != "mean"})
+    return f"{ns[0]}" if len(ns) == 1 else f"{ns[0]}-{ns[-1]}"
+
+
+def spread_csv_columns(metric: str) -> list[str]:
+    """Long-form CSV columns of one cell's statistics (after the cell's key columns)."""
+    return [f"{metric}_mean_pct", f"{metric}_std_pct", f"{metric}_ci_low_pct", f"{metric}_ci_high_pct", "n_seeds"]
+
+
+def spread_csv_values(c: CellStats) -> list[str]:
+    """One cell's statistics as `spread_csv_columns` holds them (4 decimals; empty where there is no spread)."""
+    return [f"{c.mean:.4f}"] + ["" if v is None else f"{v:.4f}" for v in (c.std, c.ci_low, c.ci_high)] + \
+        [str(c.n_seeds)]
+
+
+def policy_tables(rows: list[dict[str, Any]], out: Path, boot: BootstrapConfig = BootstrapConfig()) -> list[Path]:
+    """Write `policy_<metric>.{md,csv,tex}` for SR@10/5/3 (module docstring); returns the paths."""
     written = []
     for metric, label in SR_METRICS:
-        agg = aggregate_policy(rows, metric)
-        md = [f"# Policy success {label} [%], mean ± std over seeds ({HEADER_NOTE})\n"]
+        agg = aggregate_policy(rows, metric, boot)
+        md = [f"# Policy success {label} [%], mean ± std [{100 * boot.confidence:g} % CI] over seeds "
+              f"({HEADER_NOTE})\n"]
         tex, long_rows = [], []
         for (mode, steps), g in agg.items():
             header = ["source"] + [t.removeprefix("relocate_") for t in g["tasks"]] + ["mean"]
             cells = [[s] + [_fmt_cell(g["cells"].get((s, t))) for t in g["tasks"] + ["mean"]] for s in g["sources"]]
-            md.append(f"\n## {mode} actions, {steps} steps\n\n" + _markdown(header, cells))
-            tex.append(_latex(header, cells, f"Policy success {label} [%] ({mode} actions, {steps} steps)"))
-            for s in g["sources"]:
-                for t in g["tasks"] + ["mean"]:
-                    c = g["cells"].get((s, t))
-                    if c is not None:
-                        long_rows.append([mode, str(steps), s, t, f"{c[0]:.4f}",
-                                          "" if c[1] is None else f"{c[1]:.4f}", str(c[2])])
+            md.append(f"\n## {mode} actions, {steps} steps\n\n" + markdown_table(header, cells)
+                      + f"\nSeeds per cell: {_seed_counts(g)}.\n")
+            tex.append(latex_table(header, cells, f"Policy success {label} [%] ({mode} actions, {steps} steps)"))
+            long_rows += [[mode, str(steps), s, t, *spread_csv_values(g["cells"][(s, t)])]
+                          for s in g["sources"] for t in g["tasks"] + ["mean"] if (s, t) in g["cells"]]
+        if agg:
+            md.append("\n" + spread_note(boot))
         stem = out / f"policy_{metric}"
-        written.append(_write(stem.with_suffix(".md"), "".join(md)))
-        written.append(_write(stem.with_suffix(".csv"), _csv(
-            ["action_mode", "timesteps", "source", "task", f"{metric}_mean_pct", f"{metric}_std_pct", "n_seeds"],
-            long_rows)))
-        written.append(_write(stem.with_suffix(".tex"), "\n".join(tex) if tex else "% no policy results\n"))
+        written.append(write_text(stem.with_suffix(".md"), "".join(md)))
+        written.append(write_text(stem.with_suffix(".csv"), csv_text(
+            ["action_mode", "timesteps", "source", "task", *spread_csv_columns(metric)], long_rows)))
+        written.append(write_text(stem.with_suffix(".tex"), "\n".join(tex) if tex else "% no policy results\n"))
     return written
 
 
@@ -321,7 +339,7 @@ def success_plot(rows: list[dict[str, Any]], recon, out: Path) -> Path | None:
     for ax, (key, label) in zip(axes[0], axes_def):
         xs = source_metric(recon, key)
         for (mode, steps), g in groups.items():
-            pts = sorted((xs[s], g["cells"][(s, "mean")][0], s) for s in g["sources"]
+            pts = sorted((xs[s], g["cells"][(s, "mean")].mean, s) for s in g["sources"]
                          if s in xs and (s, "mean") in g["cells"])
             if pts:
                 ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=f"{mode}, {steps} steps")
@@ -337,15 +355,11 @@ def success_plot(rows: list[dict[str, Any]], recon, out: Path) -> Path | None:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=120, metadata={"Software": None})
     plt.close(fig)
-    return _write_bytes(path, buf.getvalue())
+    return write_bytes(path, buf.getvalue())
 
 
-def _write_bytes(path: Path, data: bytes) -> Path:
-    atomic_write_bytes(path, lambda f: f.write(data))
-    return path
-
-
-def build_leaderboard(results: Path, out: Path, skip_bad_rows: bool = False) -> list[Path]:
+def build_leaderboard(results: Path, out: Path, skip_bad_rows: bool = False,
+                      boot: BootstrapConfig = BootstrapConfig()) -> list[Path]:
     """Write every table (and the plot) of the module docstring; returns the paths written.
 
     Nothing is written unless every input reads cleanly (with `skip_bad_rows`, unreadable policy rows are skipped
@@ -363,6 +377,6 @@ def build_leaderboard(results: Path, out: Path, skip_bad_rows: bool = False) -> 
         print(f"leaderboard: skipped {len(skipped)} unreadable results rows (--skip-bad-rows):")
         for where in skipped:
             print(f"  {where}")
-    written = reconstruction_tables(recon, out) + policy_tables(rows, out)
+    written = reconstruction_tables(recon, out) + policy_tables(rows, out, boot)
     plot = success_plot(rows, recon, out)
     return written + ([plot] if plot is not None else [])

@@ -12,6 +12,11 @@ Columns (`RESULT_COLUMNS`, in file order):
 | sr10, sr5, sr3 | float | finite fractions in [0, 1], sr10 >= sr5 >= sr3 |
 | eval_episodes | int | > 0 |
 
+Each run directory also keeps its periodic evaluations, `evaluations.csv` (`EVALUATION_COLUMNS`: timesteps, the
+environment steps at the evaluation, an int > 0; sr10, sr5, sr3 as above; episodes, how many evaluation episodes
+gave them, an int > 0), appended by `append_evaluation_row` and read by `read_evaluations`; files written before
+`episodes` was recorded (`LEGACY_EVALUATION_COLUMNS`) are still read (episodes missing).
+
 `results_frame` gives rows as a pandas DataFrame typed by `SCHEMA`, which `dhoi_bench.leaderboard` aggregates
 with groupby. Every row is validated when written (`append_result_row` raises `ValidationError`) and when read (`read_results`
 raises `FormatError` naming the line, or with `skip_bad_rows=True` skips and counts it). Appends are atomic and
@@ -32,7 +37,8 @@ from typing import Any, Iterator
 
 import pandas as pd
 
-from dhoi_bench.core.errors import FormatError, ValidationError
+from dhoi_bench.core.errors import FormatError, MissingFileError, ValidationError
+from dhoi_bench.core.files import atomic_write_bytes
 
 RESULT_COLUMNS: tuple[str, ...] = ("task", "source", "seed", "action_mode", "timesteps", "timesteps_run",
                                    "wall_time_s", "commit", "config_hash", "sr10", "sr5", "sr3", "eval_episodes")
@@ -90,11 +96,19 @@ def validate_row(row: dict[str, Any]) -> None:
             raise ValidationError(f"results row: {c} = {v!r}, expected a finite number")
     if row["wall_time_s"] < 0:
         raise ValidationError(f"results row: wall_time_s = {row['wall_time_s']}, expected >= 0")
+    _check_sr(row, "results row")
+
+
+def _check_sr(row: dict[str, Any], what: str) -> None:
+    """SR@10/5/3 of `row` are finite fractions in [0, 1] with sr10 >= sr5 >= sr3 (else `ValidationError`)."""
     for c in SR_COLUMNS:
-        if not 0.0 <= row[c] <= 1.0:
-            raise ValidationError(f"results row: {c} = {row[c]}, expected a fraction in [0, 1] (not percent)")
+        v = row[c]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValidationError(f"{what}: {c} = {v!r}, expected a finite number")
+        if not 0.0 <= v <= 1.0:
+            raise ValidationError(f"{what}: {c} = {v}, expected a fraction in [0, 1] (not percent)")
     if not row["sr10"] >= row["sr5"] >= row["sr3"]:
-        raise ValidationError(f"results row: sr10 >= sr5 >= sr3 fails ({row['sr10']}, {row['sr5']}, {row['sr3']}): "
+        raise ValidationError(f"{what}: sr10 >= sr5 >= sr3 fails ({row['sr10']}, {row['sr5']}, {row['sr3']}): "
                               "a tighter threshold cannot succeed more often")
 
 
@@ -239,3 +253,95 @@ def read_results(path: Path, skip_bad_rows: bool = False) -> ResultsFile:
                 raise FormatError(f"{where}; fix or delete the line, or pass --skip-bad-rows") from exc
             skipped.append(where)
     return ResultsFile(tuple(rows), tuple(skipped))
+
+
+# ------------------------------------------------------------------------- periodic evaluations of one run
+EVALUATION_COLUMNS: tuple[str, ...] = ("timesteps", "sr10", "sr5", "sr3", "episodes")
+LEGACY_EVALUATION_COLUMNS: tuple[str, ...] = ("timesteps", "sr10", "sr5", "sr3")
+EVALUATION_SCHEMA: dict[str, str] = {"timesteps": "int64", "sr10": "float64", "sr5": "float64", "sr3": "float64",
+                                     "episodes": "Int64"}
+
+
+def validate_evaluation_row(row: dict[str, Any]) -> None:
+    """Raise `ValidationError` naming the column when a periodic evaluation breaks `EVALUATION_COLUMNS`' schema
+    (module docstring); `episodes` may be None only in rows read from a legacy file."""
+    missing = [c for c in EVALUATION_COLUMNS if c not in row]
+    if missing:
+        raise ValidationError(f"periodic evaluation: missing columns {missing}")
+    for c in ("timesteps", "episodes"):
+        v = row[c]
+        if c == "episodes" and v is None:
+            continue
+        if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+            raise ValidationError(f"periodic evaluation: {c} = {v!r}, expected an integer > 0")
+    _check_sr(row, "periodic evaluation")
+
+
+def append_evaluation_row(path: Path, row: dict[str, Any]) -> None:
+    """Validate one periodic evaluation and append it to a run's `evaluations.csv` (under the file's lock).
+
+    A legacy file (header `LEGACY_EVALUATION_COLUMNS`, written before `episodes` was recorded) is first rewritten
+    with this row's `episodes` on each earlier line: a run directory is named by its config hash, which fixes the
+    periodic evaluation's episodes, so its earlier evaluations used the same number."""
+    validate_evaluation_row(row)
+    if row["episodes"] is None:
+        raise ValidationError("periodic evaluation: episodes = None; a new evaluation records its episodes")
+    path = Path(path)
+    with locked(path, exclusive=True):
+        text = path.read_text() if path.is_file() else ""
+        if text.startswith(_csv_line(list(LEGACY_EVALUATION_COLUMNS))):
+            lines = [ln for ln in text.splitlines()[1:] if ln.strip()]
+            new = _csv_line(list(EVALUATION_COLUMNS)) + "".join(f"{ln},{row['episodes']}\n" for ln in lines)
+            atomic_write_bytes(path, lambda f: f.write(new.encode()))
+    append_csv(path, EVALUATION_COLUMNS, row)
+
+
+def read_evaluations(path: Path, skip_bad_rows: bool = False) -> tuple[pd.DataFrame, tuple[str, ...]]:
+    """The periodic evaluations of one run: (frame typed by `EVALUATION_SCHEMA`, one row per evaluated step in
+    increasing `timesteps`; the lines skipped, 'path:line: why').
+
+    A step evaluated twice (a resumed run redoes the steps after its last checkpoint) keeps its last line; a
+    legacy file's `episodes` are missing (<NA>).
+
+    Raises:
+        MissingFileError: no file at `path`.
+        FormatError: not UTF-8 text, another header, no evaluations, or a line that does not parse or breaks the
+            schema (naming the line) - unless `skip_bad_rows`, which skips and reports such lines.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise MissingFileError(f"{path}: no periodic evaluations (written by `dhoi-bench rl` every "
+                               "PpoSettings.eval_every steps)")
+    with locked(path, exclusive=False):
+        raw = path.read_bytes()
+    try:
+        lines = list(csv.reader(io.StringIO(raw.decode("utf-8"))))
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise FormatError(f"{path}: not a periodic evaluations CSV ({exc})") from exc
+    header = tuple(lines[0]) if lines else ()
+    if header not in (EVALUATION_COLUMNS, LEGACY_EVALUATION_COLUMNS):
+        raise FormatError(f"{path}: header {list(header)[:5]} is not the periodic evaluations header "
+                          f"{','.join(EVALUATION_COLUMNS)}; restore the run directory or delete the file")
+    rows, skipped = [], []
+    for lineno, values in enumerate(lines[1:], start=2):
+        if not values:
+            continue
+        try:
+            if len(values) != len(header):
+                raise ValueError(f"{len(values)} fields, expected {len(header)}")
+            row: dict[str, Any] = dict(zip(header, values))
+            episodes = row.get("episodes", "")
+            row = {"timesteps": int(row["timesteps"]), **{c: float(row[c]) for c in SR_COLUMNS},
+                   "episodes": None if episodes == "" else int(episodes)}
+            validate_evaluation_row(row)
+            rows.append(row)
+        except (ValueError, ValidationError) as exc:
+            where = f"{path}:{lineno}: {exc}"
+            if not skip_bad_rows:
+                raise FormatError(f"{where}; fix or delete the line, or pass --skip-bad-rows") from exc
+            skipped.append(where)
+    if not rows and not skipped:
+        raise FormatError(f"{path}: periodic evaluations file with no rows; delete it or restore the run directory")
+    df = pd.DataFrame.from_records(rows, columns=list(EVALUATION_COLUMNS)).astype(EVALUATION_SCHEMA)
+    df = df.drop_duplicates("timesteps", keep="last").sort_values("timesteps", kind="stable").reset_index(drop=True)
+    return df, tuple(skipped)

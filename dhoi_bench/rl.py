@@ -37,7 +37,11 @@ during training use a disjoint seed block (`PERIODIC_EVAL_SEED`) so that they ne
 
 Run directory `OUT/<task>/<source label>/seed<S>-<config hash>`: `checkpoint.zip` (written to a temporary file,
 then `os.replace`d), `state.json` (accumulated wall time), `logs/<segment>/progress.csv` (and TensorBoard event files
-when tensorboard is installed), `evaluations.csv` (periodic evaluations), `eval.mp4` with `--video`.
+when tensorboard is installed), `evaluations.csv` (the periodic evaluations: one line per evaluation with the
+environment steps so far, SR@10/5/3 and the episodes, `dhoi_bench.results.EVALUATION_COLUMNS`; read by
+`dhoi_bench.budget` for success against budget), `eval.mp4` with `--video`. The periodic evaluation runs at the end of
+the first rollout at or after each multiple of `eval_every` (51,200, 100,352, 151,552, 200,704 steps with the
+defaults).
 `--resume` rebuilds the model from the run's settings and reads only the checkpoint's JSON counters and weights
 (`load_checkpoint`): nothing in a checkpoint is unpickled, so a tampered one cannot run code.
 """
@@ -57,7 +61,7 @@ import numpy as np
 from dhoi_bench.configs import RlConfig
 from dhoi_bench.core.errors import FormatError, MissingFileError, ValidationError
 from dhoi_bench.core.trajectory import atomic_write_bytes
-from dhoi_bench.results import append_csv, append_result_row
+from dhoi_bench.results import append_evaluation_row, append_result_row
 
 SOURCE_DIRS: dict[str, Path | None] = {
     "gt": None,  # the task's built-in held-out reference
@@ -257,8 +261,8 @@ def _callbacks(cfg: RlConfig, hp: PpoSettings, rdir: Path, source: Path | None, 
                                       cfg.action_mode, hp.eval_episodes, PERIODIC_EVAL_SEED)
                 for k in ("sr10", "sr5", "sr3"):
                     self.logger.record(f"eval/{k}", res[k])
-                append_csv(rdir / "evaluations.csv", ("timesteps", "sr10", "sr5", "sr3"),
-                            {"timesteps": n, **{k: res[k] for k in ("sr10", "sr5", "sr3")}})
+                append_evaluation_row(rdir / "evaluations.csv", {"timesteps": n, "episodes": hp.eval_episodes,
+                                                                 **{k: res[k] for k in ("sr10", "sr5", "sr3")}})
             if n // hp.checkpoint_every > self._last_ckpt // hp.checkpoint_every:
                 self._last_ckpt = n
                 save_checkpoint(self.model, rdir, wall0 + time.perf_counter() - t_start)

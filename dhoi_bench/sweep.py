@@ -4,6 +4,10 @@ Every run appends its own row to the shared results CSV (under a file lock, `dho
 so a sweep is resumable: a grid point whose config hash (`dhoi_bench.rl.config_hash`) already has a row is
 skipped, and an interrupted run resumes from its run directory's checkpoint.
 
+When it has run, the sweep reads back the rows of its grid (config hashes of its points, whichever sweep wrote
+them) and aggregates SR@10 over the seeds of each (task, source) cell and over tasks (`grid_cells`): mean, sample
+std and a 95 % percentile-bootstrap interval, computed as the leaderboard does (`dhoi_bench.stats`).
+
 Local: sequential by default; `workers > 1` runs a process pool (spawned processes, one torch thread each). On two
 cores two concurrent runs each go at about half speed, so a pool only pays off on bigger machines.
 Ray (`ray_address`, the optional extra `pip install dhoi-bench[ray]`): one task per run with `num_cpus=1`; every
@@ -20,8 +24,10 @@ from typing import Any
 
 from dhoi_bench.configs import RlConfig, SweepConfig
 from dhoi_bench.core.errors import NotAvailableError
+from dhoi_bench.leaderboard import aggregate_policy
 from dhoi_bench.results import read_results
 from dhoi_bench.rl import PpoSettings, config_hash, resolve_source, train_policy
+from dhoi_bench.stats import BootstrapConfig
 
 
 @dataclass(frozen=True)
@@ -51,6 +57,17 @@ def pending(cfg: SweepConfig, hp: PpoSettings = PpoSettings()) -> tuple[list[RlC
         else:
             todo.append(run)
     return todo, skipped
+
+
+def grid_cells(cfg: SweepConfig, hp: PpoSettings = PpoSettings(), metric: str = "sr10",
+               boot: BootstrapConfig = BootstrapConfig()) -> dict[str, Any] | None:
+    """{"tasks", "sources", "cells": {(source, task | "mean"): CellStats}} of `metric` [%] over the seeds of the
+    grid's rows in `cfg.results` (the rows whose config hash is a point of the grid; the last row of a run
+    wins), as `dhoi_bench.leaderboard.aggregate_policy` computes them; None when the grid has no row yet."""
+    hashes = {config_hash(run, hp) for run in grid(cfg)}
+    rows = [r for r in read_results(cfg.results).rows if r["config_hash"] in hashes]
+    agg = aggregate_policy(rows, metric, boot)
+    return agg.get((cfg.action_mode, cfg.timesteps))
 
 
 def _run_one(run: RlConfig, hp: PpoSettings, cwd: str | None = None) -> dict[str, Any]:

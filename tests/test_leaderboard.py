@@ -79,12 +79,13 @@ def test_cells_by_hand():
     g = agg[("residual", 300000)]
     assert g["tasks"] == ["relocate_mug", "relocate_sugar_box"]
     assert g["sources"] == ["gt", "input", "smoothing", "dynamichoi"]
-    mean, std, n = g["cells"][("gt", "relocate_mug")]  # seeds 90, 70, 80 %
-    assert (round(mean, 9), round(std, 9), n) == (80.0, 10.0, 3)
-    # mean column: per seed (90+100)/2, (70+96)/2, (80+98)/2 = 95, 83, 89 -> 89 +- 6
-    mean, std, n = g["cells"][("gt", "mean")]
-    assert (round(mean, 9), round(std, 9), n) == (89.0, 6.0, 3)
-    assert agg[("residual", 100000)]["cells"][("gt", "relocate_mug")] == (50.0, None, 1)
+    c = g["cells"][("gt", "relocate_mug")]  # seeds 90, 70, 80 %
+    assert (round(c.mean, 9), round(c.std, 9), c.n_seeds) == (80.0, 10.0, 3)
+    # mean column: task means 80 and 98 -> 89; std sqrt(10^2 + 2^2) / 2
+    c = g["cells"][("gt", "mean")]
+    assert (round(c.mean, 9), round(c.std, 9), c.n_seeds) == (89.0, round(104 ** 0.5 / 2, 9), 3)
+    one = agg[("residual", 100000)]["cells"][("gt", "relocate_mug")]
+    assert (one.mean, one.std, one.n_seeds, one.ci_low, one.ci_high) == (50.0, None, 1, None, None)
 
 
 def test_regenerating_is_byte_identical_whatever_the_row_order(tmp_path):

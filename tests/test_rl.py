@@ -58,6 +58,8 @@ def test_tiny_run_writes_a_valid_results_row(tiny_run):
     assert list((rdir / "logs").glob("*/progress.csv"))
     evals = list(csv.DictReader(open(rdir / "evaluations.csv")))
     assert [int(e["timesteps"]) for e in evals] == [128, 256]
+    assert list(evals[0]) == ["timesteps", "sr10", "sr5", "sr3", "episodes"]  # dhoi_bench.results.EVALUATION_COLUMNS
+    assert [int(e["episodes"]) for e in evals] == [TINY.eval_episodes] * 2
 
 
 def test_evaluation_reproduces_the_row_from_the_checkpoint(tiny_run):
