@@ -222,15 +222,21 @@ class HandObjectModel:
 
     Attributes:
         model: compiled model; qpos[:30] is the hand, the object pose is `mocap_pos/quat[mocap_id]`.
-        xml: the MJCF string.
+        spec: the spec it was compiled from (`xml` gives its MJCF, written on demand: it costs a third of the
+            compile).
         object_geom_ids: (G,) geoms of the object.
         mocap_id: mocap index of the object body.
     """
 
     model: mujoco.MjModel
-    xml: str
+    spec: mujoco.MjSpec
     object_geom_ids: np.ndarray
     mocap_id: int
+
+    @property
+    def xml(self) -> str:
+        """The MJCF string of the model."""
+        return self.spec.to_xml()
 
 
 # Collision margin of the object geoms in the kinematic hand+object model: MuJoCo reports a pair only within the
@@ -268,4 +274,27 @@ def hand_object_model(parts: Sequence[tuple[np.ndarray, np.ndarray]]) -> HandObj
     model = spec.compile()
     check_joint_order(model)
     gids = np.array([model.geom(f"object_geom_{i}").id for i in range(len(parts))], dtype=np.int64)
-    return HandObjectModel(model=model, xml=spec.to_xml(), object_geom_ids=gids, mocap_id=int(model.body("object").mocapid[0]))
+    return HandObjectModel(model=model, spec=spec, object_geom_ids=gids, mocap_id=int(model.body("object").mocapid[0]))
+
+
+def hand_object_distance(ho: HandObjectModel, qpos: np.ndarray, object_pose: np.ndarray) -> np.ndarray:
+    """(T,) [m] the smallest hand-object contact distance of each frame (< 0: penetration depth; +inf where no
+    pair is within `OBJECT_CONTACT_MARGIN`), MuJoCo collision of (T, J) hand joints and (T, 4, 4) object poses."""
+    m, d = ho.model, mujoco.MjData(ho.model)
+    is_obj = np.zeros(m.ngeom, dtype=bool)
+    is_obj[ho.object_geom_ids] = True
+    out = np.full(qpos.shape[0], np.inf)
+    quat = np.empty(4)
+    for t in range(qpos.shape[0]):
+        d.qpos[: C.N_JOINTS] = qpos[t]
+        d.mocap_pos[ho.mocap_id] = object_pose[t, :3, 3]
+        mujoco.mju_mat2Quat(quat, np.ascontiguousarray(object_pose[t, :3, :3]).ravel())
+        d.mocap_quat[ho.mocap_id] = quat
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_collision(m, d)
+        if d.ncon:
+            o = is_obj[d.contact.geom[: d.ncon]]
+            pair = o[:, 0] != o[:, 1]
+            if pair.any():
+                out[t] = float(d.contact.dist[: d.ncon][pair].min())
+    return out

@@ -8,35 +8,39 @@ in the object, and shoves it over (`shared/reference/relocate_tasks.md`, prototy
    moved `move_threshold` from where it rests (the grasp is formed when the human starts to lift); the
    closure window is the K = `closure_steps` frames before it;
 2. contact targets at the grasp frame (`complete_grasp`): the distal phalanges within `contact_reach` of the
-   surface are closed to `contact_depth` (2 mm inside, so the position servos press), the thumb's whenever two
-   fingers are - the synthetic human thumb floats 13-21 mm off the object, and a grasp without the thumb
-   pushes the object away - and no other phalanx stays inside the object;
+   surface are closed to `contact_depth` (1 mm inside; the env's grip closure does the pressing), the thumb's
+   whenever two fingers are - the synthetic human thumb floats 13-21 mm off the object, and a grasp without the thumb
+   pushes the object away - and no other phalanx is deeper than `contact_depth`;
 3. the pre-shape (`preshape`): from that completed grasp, with the arm and wrist fixed, the fingers open until
    every distal phalanx clears the object surface by `tip_clearance` along the surface normal (one already
    farther than that + 5 mm stays), the thumb's proximal and middle phalanges by at least `thumb_clearance`
    and the fingers' proximal and middle ones by at least `link_clearance`;
 4. the reference (`staged_closure`): the finger joints hold the pre-shape up to g - K, move linearly, all
    together (thumb included), from the pre-shape to the completed grasp over the K frames up to g, and after
-   g follow the retargeted human fingers plus the completion's offset; the arm and wrist are never changed;
-5. after g, any frame with a phalanx deeper than half the contact targets' depth (`contact_depth` / 2, 1 mm)
-   has its fingers moved out to that depth (`limit_penetration`): while the object is carried the IK's
-   frame-to-frame wobble would otherwise press them 3-14 mm in (the clamp's little finger: 14.2 mm).
-Steps 2 and 3 are one fingers-only solve (`solve_clearances`): Gauss-Newton on the phalanges' clearances
-(distance of each capsule to the surface, from a dense sampling of the mesh, `SurfaceSampler`), damped least
-squares, at most 0.2 rad per iteration; the coupling tendons stay exact by construction (J0 = ratio J1 is not
-a variable).
+   g follow the retargeted human fingers plus the completion's offset; where the completion had to move the
+   wrist or shift the hand (`BASE_JOINTS`), that constant offset applies to every frame;
+5. from the closure's first frame on, any frame with a phalanx deeper than the contact targets (`contact_depth` -
+   `contact_band`, 1.25 mm) has its fingers (and, where they cannot, `BASE_JOINTS`) moved out to that depth (`limit_penetration`):
+   the linear closure can sweep a phalanx through an edge (the clamp's thumb: 5.3 mm), and while the object is
+   carried the IK's frame-to-frame wobble would otherwise press them 3-14 mm in (the clamp's little finger:
+   14.2 mm).
+Steps 2, 3 and 5 are one solve (`Clearances.solve`): Gauss-Newton on the phalanges' clearances (MuJoCo's contact
+distance of each capsule to the object's collision geometry, so the bounds hold as the simulator and the
+realizability report measure them), damped least squares, at most 0.2 rad per iteration, over the finger joints
+(and `BASE_JOINTS` in steps 2 and 5, where a finger at its joint limit cannot reach its bound alone: 3.3-3.9 mm
+deep thumbs on the box grasps with the fingers alone); the coupling tendons stay exact by construction (J0 =
+ratio J1 is not a variable).
 The env ramps its grip closure over the same window (`RobotReference.closure_start`, `grasp_step`).
 
-Glossary: T frames, J = 30 joints, F = 22 finger joints, G clearance geoms, S samples per capsule axis,
-N surface samples.
+Glossary: T frames, J = 30 joints, F = 22 finger joints, G clearance geoms.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import mujoco
 import numpy as np
-from scipy.spatial import cKDTree
 
 from dhoi_bench.core.errors import ValidationError
 import dhoi_bench.retarget.constants as C
@@ -48,6 +52,9 @@ THUMB_LINK_GEOMS: tuple[str, ...] = ("C_thproximal", "C_thmiddle")
 #: The fingers' proximal and middle phalanges: kept out of the object in the pre-shape and the completed grasp.
 FINGER_LINK_GEOMS: tuple[str, ...] = tuple(f"C_{f}{link}" for f in ("ff", "mf", "rf", "lf") for link in ("proximal", "middle"))
 CLEARANCE_GEOMS: tuple[str, ...] = DISTAL_GEOMS + THUMB_LINK_GEOMS + FINGER_LINK_GEOMS
+#: What the grasp completion and the penetration limit may move besides the fingers, where a finger at its joint
+#: limit cannot reach its bound alone: the wrist and the arm's translations (a rigid shift of the hand).
+BASE_JOINTS: tuple[str, ...] = C.WRIST_JOINTS + C.ARM_JOINTS[:3]
 
 
 @dataclass(frozen=True)
@@ -61,13 +68,20 @@ class ClosureConfig:
         move_threshold: [m] the object has moved this far from its start after the grasp frame.
         iterations: of the pre-shape solve; damping [m^2]: of its least squares; posture_weight [m^2/rad^2]:
             pull to the grasp joints (keeps the pre-shape the grasp, opened; small against the clearance rows,
-            whose Jacobians are ~0.05 m/rad).
-        surface_samples: N, points sampled on the object mesh for distances and normals.
+            whose Jacobians are ~0.05 m/rad); wrist_weight [m^2/rad^2], shift_weight [-]: extra damping of the
+            steps of the wrist joints and of the arm's translations (`BASE_JOINTS`), as large as the squares of
+            their clearance rows (~0.03 m/rad, 1 m/m), so that the fingers move first (an undamped shift of
+            the hand oscillates between the thumb's and the fingers' bounds on the box grasps).
         link_clearance: [m] the fingers' proximal and middle phalanges in the pre-shape (at least); in the
             completed grasp every phalanx that is not a contact target stays out of the object (clearance >= 0).
         contact_reach: [m] distal phalanges this close to the surface at the grasp frame get a contact target
             (`complete_grasp`); None = the grasp-frame fingers as retargeted.
-        contact_depth: [m] the contact targets' clearance (negative: inside the surface).
+        contact_depth: [m] the contact targets' clearance (negative: inside the surface); contact_band: [m]
+            the targets' half-width (clearance in contact_depth +- contact_band).
+        tolerance: [m] a clearance this close to its bounds counts as met (the solve stops).
+        With the defaults a contact target ends 0.5-1.5 mm inside the surface (-1 +- 0.25 mm, +- 0.25 mm tolerance):
+        the realizability bound on penetration is 2 mm, and the env's grip closure (`RelocateConfig.grip_closure`)
+        does the pressing.
     """
 
     closure_steps: int = 8
@@ -77,46 +91,23 @@ class ClosureConfig:
     iterations: int = 30
     damping: float = 1e-5
     posture_weight: float = 1e-6
-    surface_samples: int = 20000
     link_clearance: float = 0.01
+    wrist_weight: float = 1e-3
+    shift_weight: float = 1.0
     contact_reach: float | None = 0.025
-    contact_depth: float = -0.002
+    contact_depth: float = -0.001
+    contact_band: float = 0.00025
+    tolerance: float = 0.00025
 
     def __post_init__(self) -> None:
-        if self.closure_steps < 1 or self.iterations < 1 or self.surface_samples < 100:
-            raise ValidationError(f"ClosureConfig: closure_steps {self.closure_steps}, iterations {self.iterations}, "
-                                  f"surface_samples {self.surface_samples}; expected >= 1, >= 1, >= 100")
-        for name in ("tip_clearance", "thumb_clearance", "move_threshold", "damping", "posture_weight"):
+        if self.closure_steps < 1 or self.iterations < 1:
+            raise ValidationError(f"ClosureConfig: closure_steps {self.closure_steps}, iterations {self.iterations}; "
+                                  "expected >= 1, >= 1")
+        for name in ("tip_clearance", "thumb_clearance", "move_threshold", "damping", "posture_weight",
+                     "contact_band", "tolerance", "wrist_weight", "shift_weight"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValidationError(f"ClosureConfig.{name}: got {v}, expected a finite value >= 0")
-
-
-class SurfaceSampler:
-    """Nearest surface point, outward normal and signed distance (negative inside) from dense mesh samples: the
-    distance to the nearest sample, negative when the point lies behind that sample's face normal.
-
-    Args:
-        parts: [(verts (V, 3) [m], faces (F, 3))] in the object frame (a whole mesh or convex parts).
-    """
-
-    def __init__(self, parts, n: int, seed: int = 0) -> None:
-        import trimesh
-
-        v = np.concatenate([p[0] for p in parts])
-        off = np.cumsum([0] + [len(p[0]) for p in parts[:-1]])
-        f = np.concatenate([np.asarray(p[1]) + o for p, o in zip(parts, off)])
-        mesh = trimesh.Trimesh(v, f, process=False)
-        pts, fid = trimesh.sample.sample_surface(mesh, n, seed=seed)
-        self.points = np.asarray(pts)
-        self.normals = np.asarray(mesh.face_normals)[fid]
-        self.tree = cKDTree(self.points)
-
-    def query(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """x (..., 3) object frame -> (signed distance (...,), surface point (..., 3), outward normal (..., 3))."""
-        dist, i = self.tree.query(x)
-        p, n = self.points[i], self.normals[i]
-        return np.where(np.einsum("...k,...k->...", x - p, n) < 0, -dist, dist), p, n
 
 
 def grasp_step(object_pose: np.ndarray, pregrasp: int, closure_steps: int, move_threshold: float) -> int:
@@ -131,147 +122,212 @@ def grasp_step(object_pose: np.ndarray, pregrasp: int, closure_steps: int, move_
     return int(np.clip(g, 0, T - 1))
 
 
-def _capsule_axis(model: mujoco.MjModel, data: mujoco.MjData, g: int, S: int) -> tuple[np.ndarray, float]:
-    """(S, 3) world points along capsule geom g's axis, and its radius."""
-    half = model.geom_size[g, 1]
-    axis = data.geom_xmat[g].reshape(3, 3)[:, 2]
-    s = np.linspace(-half, half, S)
-    return data.geom_xpos[g] + s[:, None] * axis, float(model.geom_size[g, 0])
+@dataclass(frozen=True)
+class Contacts:
+    """Phalanx-object contacts of one frame (N of them): row (N,) index into `CLEARANCE_GEOMS`, dist (N,) [m]
+    (< 0 inside), point (N, 3) on the phalanx and outward (N, 3) unit direction that increases dist (world)."""
+
+    row: np.ndarray
+    dist: np.ndarray
+    point: np.ndarray
+    outward: np.ndarray
 
 
-def solve_clearances(
-    model: mujoco.MjModel, q_start: np.ndarray, T_world_obj: np.ndarray, surface: SurfaceSampler,
-    low: np.ndarray, high: np.ndarray, config: ClosureConfig = ClosureConfig(),
-) -> tuple[np.ndarray, np.ndarray]:
-    """Fingers-only solve: move the finger joints from `q_start` until the clearance of every phalanx in
-    `CLEARANCE_GEOMS` lies in [low, high] (G,) [m] (+-inf = no bound), staying near `q_start`.
-
-    Gauss-Newton on the clearances outside their box (each pulled to the nearest bound), damped least squares,
-    steps of at most 0.2 rad; the arm and wrist do not move; the coupled J0 are not variables (J0 = ratio J1 by
-    construction, the chain rule puts their Jacobian on J1).
-
-    Returns:
-        q: (J,) the solution; clearance: (G,) [m] there (distance of each capsule to the surface, < 0 inside).
-    """
-    coupling = Coupling.from_model(model)
-    ranges = joint_ranges(model)
-    fingers = np.array([C.ADROIT_JOINTS.index(n) for n in C.FINGER_JOINTS])
-    free = np.array([i for i in fingers if i not in set(coupling.j0)])
-    geoms = [model.geom(n).id for n in CLEARANCE_GEOMS]
-    R, t = T_world_obj[:3, :3], T_world_obj[:3, 3]
-    data = mujoco.MjData(model)
-    q0 = coupling.project(np.asarray(q_start, dtype=np.float64), ranges)
-    q = q0.copy()
-    lift = np.eye(model.nv)[:, free]
-    for j0, j1, r in zip(coupling.j0, coupling.j1, coupling.ratio):
-        lift[j0, list(free).index(j1)] = r
-    jacp = np.zeros((3, model.nv))
-
-    S = 5
-    radius = model.geom_size[geoms, 0]
-    bodies = model.geom_bodyid[geoms]
-
-    def clearances() -> tuple[np.ndarray, list]:
-        data.qpos[:] = q
-        mujoco.mj_kinematics(model, data)
-        pts = np.concatenate([_capsule_axis(model, data, g, S)[0] for g in geoms])  # (G S, 3)
-        sd, _, n = surface.query((pts - t) @ R)
-        sd, n, pts = sd.reshape(len(geoms), S), n.reshape(len(geoms), S, 3), pts.reshape(len(geoms), S, 3)
-        i = np.argmin(sd, axis=1)
-        k = np.arange(len(geoms))
-        near = [(pts[j, i[j]], R @ n[j, i[j]], int(bodies[j])) for j in k]
-        return sd[k, i] - radius, near
-
-    for _ in range(config.iterations):
-        c, near = clearances()
-        goal = np.clip(c, low, high)
-        active = np.flatnonzero(np.abs(goal - c) > 5e-4)
-        if active.size == 0:
-            break
-        mujoco.mj_comPos(model, data)
-        rows = []
-        for k in active:
-            p, n, body = near[k]
-            mujoco.mj_jac(model, data, jacp, None, p, body)
-            rows.append(n @ jacp @ lift)  # d clearance / d free joints
-        Jc = np.array(rows)
-        w = config.posture_weight
-        H = Jc.T @ Jc + (config.damping + w) * np.eye(len(free))
-        dq = np.linalg.solve(H, Jc.T @ (goal - c)[active] - w * (q[free] - q0[free]))
-        q[free] += dq * min(1.0, 0.2 / max(np.abs(dq).max(), 1e-12))
-        q = coupling.project(np.clip(q, ranges[:, 0], ranges[:, 1]), ranges)
-    c, _ = clearances()
-    return q, c
-
-
-def clearances_of(model: mujoco.MjModel, q: np.ndarray, T_world_obj: np.ndarray, surface: SurfaceSampler) -> np.ndarray:
-    """(G,) [m] clearance of each phalanx in `CLEARANCE_GEOMS` at joints q (J,) and object pose (4, 4)."""
-    inf = np.full(len(CLEARANCE_GEOMS), np.inf)
-    return solve_clearances(model, q, T_world_obj, surface, -inf, inf, ClosureConfig(iterations=1))[1]
-
-
-def preshape(
-    model: mujoco.MjModel, q_grasp: np.ndarray, T_world_obj: np.ndarray, surface: SurfaceSampler,
-    config: ClosureConfig = ClosureConfig(),
-) -> tuple[np.ndarray, np.ndarray]:
-    """The opened pre-shape of a grasp (module docstring, step 2): distal phalanges at `tip_clearance` (those
-    already farther than it + 5 mm stay), the thumb's proximal and middle at least `thumb_clearance`, the
-    fingers' proximal and middle at least `link_clearance`.
+class Clearances:
+    """Clearance of each phalanx in `CLEARANCE_GEOMS` to the object (< 0 inside) as the simulator measures it:
+    MuJoCo's contact distance between the phalanx's capsule and the object's collision geometry (each part
+    through its convex hull), reported for pairs within `adroit.OBJECT_CONTACT_MARGIN` (5 cm; farther = +inf).
+    `at` one frame, `solve` for joints that bound them.
 
     Args:
-        model: the hand-only model; q_grasp: (J,) grasp-frame joints; T_world_obj: (4, 4) object pose there.
+        ho: `adroit.hand_object_model` of the object's collision geometry (its first J joints are the hand's).
+    """
+
+    def __init__(self, ho) -> None:
+        self.ho, self.model, self.data = ho, ho.model, mujoco.MjData(ho.model)
+        self.coupling = Coupling.from_model(ho.model)
+        self.ranges = joint_ranges(ho.model)[: C.N_JOINTS]
+        self.geoms = np.array([ho.model.geom(n).id for n in CLEARANCE_GEOMS])
+        self.row_of = np.full(ho.model.ngeom, -1)
+        self.row_of[self.geoms] = np.arange(len(self.geoms))
+        self.is_object = np.zeros(ho.model.ngeom, dtype=bool)
+        self.is_object[ho.object_geom_ids] = True
+        self.jacp = np.zeros((3, ho.model.nv))
+
+    def at(self, q: np.ndarray, T_world_obj: np.ndarray) -> tuple[np.ndarray, "Contacts"]:
+        """At joints q (J,) and object pose (4, 4): clearance (G,) [m] (the deepest or nearest contact of each
+        phalanx with any object part; +inf beyond the margin), and all phalanx-object contacts (kinematics left
+        in `self.data`)."""
+        m, d = self.model, self.data
+        d.qpos[: C.N_JOINTS] = q
+        d.mocap_pos[self.ho.mocap_id] = T_world_obj[:3, 3]
+        quat = np.empty(4)
+        mujoco.mju_mat2Quat(quat, np.ascontiguousarray(T_world_obj[:3, :3]).ravel())
+        d.mocap_quat[self.ho.mocap_id] = quat
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_collision(m, d)
+        n = d.ncon
+        geom = d.contact.geom[:n]
+        obj = self.is_object[geom]
+        pair = obj[:, 0] != obj[:, 1]
+        hand = np.where(obj[:, 0], geom[:, 1], geom[:, 0])
+        row = self.row_of[hand]
+        keep = pair & (row >= 0)
+        sign = np.where(obj[:, 0], -1.0, 1.0)[keep, None]  # the frame's normal points from geom1 to geom2
+        normal = sign * d.contact.frame[:n, :3][keep]  # hand -> object
+        dist = d.contact.dist[:n][keep]
+        con = Contacts(row[keep], dist, d.contact.pos[:n][keep] - 0.5 * dist[:, None] * normal, -normal)
+        c = np.full(len(self.geoms), np.inf)
+        np.minimum.at(c, con.row, con.dist)
+        return c, con
+
+    def solve(self, q_start: np.ndarray, T_world_obj: np.ndarray, low: np.ndarray, high: np.ndarray,
+              config: "ClosureConfig", wrist: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Move the finger joints (and `BASE_JOINTS` if `wrist`) from `q_start` (J,) until every clearance lies
+        in [low, high] (G,) [m] (+-inf = no bound) within `config.tolerance`, staying near `q_start`.
+
+        Gauss-Newton on the clearances outside their box (each pulled to the nearest bound; a step is halved
+        up to twice until the summed squared misses fall, and the solve stops when none does, when every miss is
+        within `config.tolerance`, or after `config.iterations`), damped least
+        squares with a pull to the start (`posture_weight`) and extra damping of the base joints
+        (`wrist_weight`, `shift_weight`, so that they move only where the fingers cannot do it alone), steps of at most 0.2 rad;
+        a joint at a limit that the step would push through is held there and the step solved again without
+        it. The arm's rotations never move; the coupled J0 are not variables (J0 = ratio J1 by construction,
+        the chain rule puts their Jacobian on J1).
+
+        Returns:
+            q: (J,) the solution; clearance: (G,) [m] there.
+        """
+        model, coupling, ranges = self.model, self.coupling, self.ranges
+        names = C.FINGER_JOINTS + (BASE_JOINTS if wrist else ())
+        free = np.array([C.ADROIT_JOINTS.index(n) for n in names if C.ADROIT_JOINTS.index(n) not in set(coupling.j0)])
+        lift = np.eye(model.nv)[:, free]
+        for j0, j1, r in zip(coupling.j0, coupling.j1, coupling.ratio):
+            lift[j0, list(free).index(j1)] = r
+        is_wrist = np.isin(free, [C.ADROIT_JOINTS.index(n) for n in C.WRIST_JOINTS])
+        is_shift = np.isin(free, [C.ADROIT_JOINTS.index(n) for n in C.ARM_JOINTS[:3]])
+        weight = (config.damping + config.posture_weight + np.where(is_wrist, config.wrist_weight, 0.0)
+                  + np.where(is_shift, config.shift_weight, 0.0))
+        q0 = coupling.project(np.asarray(q_start, dtype=np.float64), ranges)
+        q = q0.copy()
+        lo, hi = ranges[free, 0], ranges[free, 1]
+
+        def misses(c: np.ndarray) -> np.ndarray:
+            finite = np.isfinite(c)
+            return np.where(finite, np.abs(np.clip(c, low, high) - np.where(finite, c, 0.0)), 0.0)
+
+        c, con = self.at(q, T_world_obj)
+        miss = misses(c)
+        for _ in range(config.iterations):
+            if miss.max() <= config.tolerance:
+                break
+            # rows: every contact below its phalanx's lower bound (a phalanx in the crease of two convex parts
+            # must leave both), and each phalanx's nearest contact above its upper bound
+            nearest = np.zeros(len(con.dist), dtype=bool)
+            first: dict[int, int] = {}
+            for i in np.argsort(con.dist):
+                first.setdefault(int(con.row[i]), int(i))
+            nearest[list(first.values())] = True
+            lo_c, hi_c = low[con.row], high[con.row]
+            rows = np.flatnonzero((con.dist < lo_c - config.tolerance) | (nearest & (con.dist > hi_c + config.tolerance)))
+            mujoco.mj_comPos(model, self.data)
+            Jc = np.empty((rows.size, free.size))
+            for r, i in enumerate(rows):
+                body = int(model.geom_bodyid[self.geoms[con.row[i]]])
+                mujoco.mj_jac(model, self.data, self.jacp, None, con.point[i], body)
+                Jc[r] = con.outward[i] @ self.jacp @ lift  # d dist / d free joints
+            err = np.clip(con.dist[rows], lo_c[rows], hi_c[rows]) - con.dist[rows]
+            rhs = Jc.T @ err - config.posture_weight * (q[free] - q0[free])
+            held = np.zeros(free.size, dtype=bool)
+            for _ in range(free.size):
+                use = ~held
+                dq = np.zeros(free.size)
+                H = Jc[:, use].T @ Jc[:, use] + np.diag(weight[use])
+                dq[use] = np.linalg.solve(H, rhs[use])
+                pushing = ((q[free] <= lo + 1e-9) & (dq < 0)) | ((q[free] >= hi - 1e-9) & (dq > 0))
+                if not (pushing & use).any():
+                    break
+                held |= pushing
+            dq *= min(1.0, 0.2 / max(np.abs(dq).max(), 1e-12))
+            for alpha in (1.0, 0.5, 0.25):  # backtracking on the summed squared misses
+                q_try = q.copy()
+                q_try[free] += alpha * dq
+                q_try = coupling.project(np.clip(q_try, ranges[:, 0], ranges[:, 1]), ranges)
+                c_try, con_try = self.at(q_try, T_world_obj)
+                miss_try = misses(c_try)
+                if np.sum(miss_try ** 2) < np.sum(miss ** 2) - 1e-12:
+                    break
+            else:  # no descent: the bounds conflict here (or a joint limit stops the phalanx)
+                break
+            q, c, con, miss = q_try, c_try, con_try, miss_try
+        return q, c
+
+
+def preshape(cl: Clearances, q_grasp: np.ndarray, T_world_obj: np.ndarray,
+             config: ClosureConfig = ClosureConfig()) -> tuple[np.ndarray, np.ndarray]:
+    """The opened pre-shape of a grasp (module docstring, step 3): distal phalanges at `tip_clearance` (those
+    already farther than it + 5 mm stay), the thumb's proximal and middle at least `thumb_clearance`, the
+    fingers' proximal and middle at least `link_clearance`; a fingers-only solve.
+
+    Args:
+        cl: the hand's `Clearances` on the object; q_grasp: (J,) grasp-frame joints; T_world_obj: (4, 4) object
+            pose there.
     Returns:
         q: (J,) the pre-shape (arm and wrist as q_grasp); clearance: (G,) [m] of `CLEARANCE_GEOMS` in it.
     """
-    c = clearances_of(model, q_grasp, T_world_obj, surface)
+    c = cl.at(q_grasp, T_world_obj)[0]
     nd = len(DISTAL_GEOMS)
     low = np.array([config.tip_clearance] * nd + [config.thumb_clearance] * len(THUMB_LINK_GEOMS)
                    + [config.link_clearance] * len(FINGER_LINK_GEOMS))
     high = np.full(len(low), np.inf)
     near = c[:nd] < config.tip_clearance + 0.005
     high[:nd][near] = config.tip_clearance + 0.005
-    return solve_clearances(model, q_grasp, T_world_obj, surface, low, high, config)
+    return cl.solve(q_grasp, T_world_obj, low, high, config)
 
 
-def complete_grasp(
-    model: mujoco.MjModel, q_grasp: np.ndarray, T_world_obj: np.ndarray, surface: SurfaceSampler,
-    config: ClosureConfig = ClosureConfig(),
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def complete_grasp(cl: Clearances, q_grasp: np.ndarray, T_world_obj: np.ndarray,
+                   config: ClosureConfig = ClosureConfig()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Contact targets at the grasp frame: every distal phalanx within `contact_reach` of the surface is moved
-    to `contact_depth` (slightly inside: the servos then press), and the thumb's whenever at least two fingers
+    to `contact_depth` +- `contact_band` (slightly inside), and the thumb's whenever at least two fingers
     are (the synthetic human thumb floats 13-21 mm off); the other distal phalanges stay, and every other
-    phalanx is kept out of the object (clearance >= 0).
+    phalanx is kept out of the object to within `contact_depth` (lying on a flat object's face, the middle
+    phalanges of a pinch touch it too; a bound of 0 there conflicts with the fingertip targets). The fingers and the wrist move (the wrist only where
+    a finger at its joint limit cannot reach its target: the opposed thumb on the box grasps).
 
     Returns:
         q: (J,) the completed grasp; clearance: (G,) [m] there; targeted: (5,) bool, the distal phalanges
         (T, I, M, R, L) that were given a contact target.
     """
-    c = clearances_of(model, q_grasp, T_world_obj, surface)
+    c = cl.at(q_grasp, T_world_obj)[0]
     nd = len(DISTAL_GEOMS)
     targeted = c[:nd] < config.contact_reach
     targeted[0] = targeted[0] or targeted[1:].sum() >= 2
-    low = np.zeros(len(CLEARANCE_GEOMS))  # no phalanx inside the object ...
+    low = np.full(len(CLEARANCE_GEOMS), config.contact_depth)  # no phalanx deeper than the targets ...
     low[:nd][~targeted] = -np.inf  # ... but an untargeted distal one stays as retargeted
     high = np.full(len(CLEARANCE_GEOMS), np.inf)
-    low[:nd][targeted] = config.contact_depth - 0.001
-    high[:nd][targeted] = config.contact_depth + 0.001
-    q, c = solve_clearances(model, q_grasp, T_world_obj, surface, low, high, config)
+    low[:nd][targeted] = config.contact_depth - config.contact_band
+    high[:nd][targeted] = config.contact_depth + config.contact_band
+    q, c = cl.solve(q_grasp, T_world_obj, low, high, config, wrist=True)
     return q, c, targeted
 
 
 def staged_closure(
     qpos: np.ndarray, q_pre: np.ndarray, q_grasp: np.ndarray, grasp: int, closure_steps: int, ranges: np.ndarray,
 ) -> tuple[np.ndarray, int]:
-    """(T, J) the reference with its fingers staged (module docstring, step 3), and the closure start g - K.
+    """(T, J) the reference with its fingers staged (module docstring, step 4), and the closure start g - K.
 
     Args:
-        qpos: (T, J) retargeted joints; q_pre: (J,) the pre-shape; q_grasp: (J,) the fingers at the grasp frame
+        qpos: (T, J) retargeted joints; q_pre: (J,) the pre-shape; q_grasp: (J,) the hand at the grasp frame
             g (`complete_grasp`, or qpos[g]); after g the fingers keep the offset q_grasp - qpos[g] on the
-            retargeted ones (the contact targets move with the object); only finger joints are changed.
-        grasp: g; closure_steps: K; ranges: (J, 2) joint ranges (the offset fingers are clipped to them).
+            retargeted ones (the contact targets move with the object); `BASE_JOINTS` keep their offset
+            q_grasp - qpos[g] in every frame (the completion's shift of the hand, a constant one); the arm's
+            rotations are unchanged.
+        grasp: g; closure_steps: K; ranges: (J, 2) joint ranges (the offset joints are clipped to them).
     """
     q = np.array(qpos, dtype=np.float64, copy=True)
     fingers = np.array([C.ADROIT_JOINTS.index(n) for n in C.FINGER_JOINTS])
+    base = np.array([C.ADROIT_JOINTS.index(n) for n in BASE_JOINTS])
+    q[:, base] = np.clip(qpos[:, base] + (q_grasp[base] - qpos[grasp, base]), ranges[base, 0], ranges[base, 1])
     start = max(grasp - closure_steps, 0)
     q[: start + 1, fingers] = q_pre[fingers]
     if grasp > start:
@@ -282,22 +338,24 @@ def staged_closure(
     return q, start
 
 
-def limit_penetration(
-    model: mujoco.MjModel, qpos: np.ndarray, object_pose: np.ndarray, surface: SurfaceSampler, frames: range,
-    floor: float, config: ClosureConfig = ClosureConfig(),
-) -> np.ndarray:
-    """(T, J) `qpos` with the fingers of every frame in `frames` where a phalanx is deeper than `floor` [m]
-    (negative: inside) moved out to it by a fingers-only solve (`solve_clearances`, lower bound `floor` on every
-    phalanx of `CLEARANCE_GEOMS`, no upper bound); other frames and the arm and wrist are unchanged.
+def limit_penetration(cl: Clearances, qpos: np.ndarray, object_pose: np.ndarray, frames: Sequence[int], floor: float,
+                      config: ClosureConfig = ClosureConfig()) -> np.ndarray:
+    """(T, J) `qpos` with every frame in `frames` where a phalanx is deeper than `floor` [m] (negative: inside)
+    moved out to it (`Clearances.solve`, lower bound `floor` on every phalanx of `CLEARANCE_GEOMS`, no upper
+    bound; fingers first, the wrist where they cannot); other frames and the arm are unchanged.
 
     After the grasp frame the fingers are the retargeted human ones plus the completion's offset while the arm
     follows the human wrist, so the IK's frame-to-frame wobble of a few mm drives phalanges deeper than the
     grasp's contact targets (3-4 mm on the built-in box grasps without this step).
     """
     q = np.array(qpos, dtype=np.float64, copy=True)
+    frames = np.asarray(frames, dtype=int)
+    if frames.size == 0:
+        return q
     low = np.full(len(CLEARANCE_GEOMS), floor)
     high = np.full(len(CLEARANCE_GEOMS), np.inf)
-    for t in frames:
-        if clearances_of(model, q[t], object_pose[t], surface).min() < floor:
-            q[t], _ = solve_clearances(model, q[t], object_pose[t], surface, low, high, config)
+    c = np.array([cl.at(q[t], object_pose[t])[0].min() for t in frames])
+    deep = frames[c < floor - config.tolerance]
+    for t in deep:
+        q[t], _ = cl.solve(q[t], object_pose[t], low, high, config, wrist=True)
     return q

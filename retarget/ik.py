@@ -1,7 +1,9 @@
 """Per-frame differential IK with mink: palm pose, fingertip (and distal-joint) positions, posture.
 
-Per frame t: the palm `FrameTask` (position and orientation) takes `IKTargets.palm_pose[t]`, one position-only
-`FrameTask` (orientation cost 0) per correspondence site takes `positions[t]`, a small `PostureTask` pulls
+Per frame t: the palm `FrameTask` (position and orientation) takes `IKTargets.palm_pose[t]`, one `SitePositions`
+task (all correspondence sites stacked: error p_i(q) - t_i in the world frame) takes `positions[t]` (a mink
+`FrameTask` with orientation cost 0 would measure each error through the SE(3) log of the site's whole pose,
+which rotates and scales it with the site's orientation, and costs one task per site), a small `PostureTask` pulls
 towards the middle of the joint ranges; `ConfigurationLimit` keeps the joints in range. From the second frame on,
 the solve is warm-started from the previous frame's solution and runs a fixed number of iterations whose
 steps are bounded by a `VelocityLimit`: each iteration integrates over dt_iter = 1 / (fps * iters_per_frame), so
@@ -104,6 +106,33 @@ class CouplingLimit(mink.Limit):
         return mink.Constraint(G=self._G, h=np.concatenate([self.tolerance - c, self.tolerance + c]))
 
 
+class SitePositions(mink.Task):
+    """Position targets of P sites as one stacked task: error e = (p_i(q) - t_i)_i (3P,) [m], world frame, and
+    Jacobian de/dq (3P, nv) from `mj_jacSite`; cost (3P,) = each site's cost [1/m] on its 3 coordinates.
+
+    Args:
+        model: the model; sites: P site names; costs: (P,) [1/m].
+    """
+
+    def __init__(self, model: mujoco.MjModel, sites, costs) -> None:
+        super().__init__(cost=np.repeat(np.asarray(costs, dtype=np.float64), 3), gain=1.0, lm_damping=0.0)
+        self.site_ids = np.array([model.site(s).id for s in sites])
+        self.targets: np.ndarray | None = None
+        self._jac = np.zeros((len(self.site_ids), 3, model.nv))
+
+    def set_targets(self, positions: np.ndarray) -> None:
+        """positions: (P, 3) [m] world frame."""
+        self.targets = np.asarray(positions, dtype=np.float64)
+
+    def compute_error(self, configuration: mink.Configuration) -> np.ndarray:
+        return (configuration.data.site_xpos[self.site_ids] - self.targets).ravel()
+
+    def compute_jacobian(self, configuration: mink.Configuration) -> np.ndarray:
+        for k, sid in enumerate(self.site_ids):
+            mujoco.mj_jacSite(configuration.model, configuration.data, self._jac[k], None, int(sid))
+        return self._jac.reshape(-1, configuration.model.nv).copy()
+
+
 def _check_targets(targets: IKTargets) -> int:
     T = targets.palm_pose.shape[0]
     if targets.palm_pose.shape != (T, 4, 4):
@@ -153,10 +182,10 @@ def solve_ik(
     q0 = mid_range_qpos(model) if q_init is None else np.asarray(q_init, dtype=np.float64)
     configuration = mink.Configuration(model, q0.copy())
     palm_task = mink.FrameTask(C.PALM_BODY, "body", position_cost=palm_position_cost, orientation_cost=palm_orientation_cost)
-    pos_tasks = [mink.FrameTask(s, "site", position_cost=c, orientation_cost=0.0) for s, c in zip(targets.sites, targets.costs)]
+    pos_task = SitePositions(model, targets.sites, targets.costs)
     posture = mink.PostureTask(model, cost=config.posture_cost)
     posture.set_target(mid_range_qpos(model))
-    tasks: list[mink.Task] = [palm_task, *pos_tasks]
+    tasks: list[mink.Task] = [palm_task, pos_task]
     if config.posture_cost > 0:
         tasks.append(posture)
     joint_limit = mink.ConfigurationLimit(model)
@@ -178,8 +207,7 @@ def solve_ik(
     try:
         for t in range(T):
             palm_task.set_target(mink.SE3.from_matrix(targets.palm_pose[t]))
-            for task, p in zip(pos_tasks, targets.positions[t]):
-                task.set_target(mink.SE3.from_translation(p))
+            pos_task.set_targets(targets.positions[t])
             n_iter, lim, dt = (config.first_frame_iters, limits_first, dt_iter) if t == 0 else (config.iters_per_frame, limits, dt_iter)
             for _ in range(n_iter):
                 v = mink.solve_ik(configuration, tasks, dt, config.solver, damping=config.damping, limits=lim)

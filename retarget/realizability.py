@@ -22,13 +22,13 @@ import numpy as np
 
 from dhoi_bench.core.errors import FormatError
 import dhoi_bench.retarget.constants as C
-from dhoi_bench.retarget.adroit import Coupling, hand_object_model
+from dhoi_bench.retarget.adroit import Coupling, hand_object_distance, hand_object_model
 
 #: A distal phalanx touches the object when their distance is at most this [m].
 CONTACT_TOLERANCE = 0.001
 #: Documented bounds: median / max fingertip FK error [mm], penetration [mm], coupling [rad], minimum number of
 #: fingertips in contact at the grasp frame.
-LIMITS: dict[str, float] = {"tip_error_median_mm": 5.0, "tip_error_max_mm": 50.0, "penetration_max_mm": 5.0,
+LIMITS: dict[str, float] = {"tip_error_median_mm": 5.0, "tip_error_max_mm": 50.0, "penetration_max_mm": 2.0,
                             "coupling_violation_rad": 0.05, "tips_in_contact": 2}
 
 
@@ -77,6 +77,7 @@ def _pose_object(m: mujoco.MjModel, d: mujoco.MjData, mocap: int, q: np.ndarray,
 def realizability(
     model: mujoco.MjModel, ik_qpos: np.ndarray, tip_sites: Sequence[str], tip_targets: np.ndarray, robot_qpos: np.ndarray,
     object_pose: np.ndarray, parts: Sequence[tuple[np.ndarray, np.ndarray]], grasp: int, ho=None,
+    distance: np.ndarray | None = None,
 ) -> Realizability:
     """The report of a reference.
 
@@ -85,7 +86,8 @@ def realizability(
             targets for (normally all of `constants.TIP_SITES`; none gives NaN errors); tip_targets: (T, S, 3)
             those targets [m]; robot_qpos: (T, J) the final reference (after the staged closure);
         object_pose: (T, 4, 4); parts: the object's collision geometry; grasp: the grasp frame;
-        ho: `adroit.hand_object_model(parts)` if already compiled.
+        ho: `adroit.hand_object_model(parts)` if already compiled; distance: (T,) [m]
+            `adroit.hand_object_distance` of robot_qpos if already computed.
     """
     from dhoi_bench.retarget.adroit import forward_sites, site_ids
 
@@ -95,14 +97,9 @@ def realizability(
         err = np.full(1, np.nan)
     ho = hand_object_model(parts) if ho is None else ho
     m, d = ho.model, mujoco.MjData(ho.model)
-    obj = set(int(g) for g in ho.object_geom_ids)
-    deepest = 0.0
-    for t in range(robot_qpos.shape[0]):
-        _pose_object(m, d, ho.mocap_id, robot_qpos[t], object_pose[t])
-        mujoco.mj_collision(m, d)
-        for c in d.contact[: d.ncon]:
-            if (int(c.geom1) in obj) != (int(c.geom2) in obj):
-                deepest = min(deepest, float(c.dist))
+    if distance is None:
+        distance = hand_object_distance(ho, robot_qpos, object_pose)
+    deepest = min(0.0, float(np.min(distance)))
     _pose_object(m, d, ho.mocap_id, robot_qpos[grasp], object_pose[grasp])
     fromto = np.empty(6)
     n_tips = 0

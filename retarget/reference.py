@@ -24,9 +24,11 @@ import numpy as np
 from dhoi_bench.core.files import read_npz
 from dhoi_bench.core.errors import FormatError, MissingFileError, ShapeError, ValidationError
 import dhoi_bench.retarget.constants as C
-from dhoi_bench.retarget.adroit import forward_sites, hand_model, hand_object_model, joint_ranges, site_ids
+from dhoi_bench.retarget.adroit import (
+    forward_sites, hand_model, hand_object_distance, hand_object_model, joint_ranges, site_ids,
+)
 from dhoi_bench.retarget.closure import (
-    ClosureConfig, SurfaceSampler, complete_grasp, limit_penetration, grasp_step, preshape, staged_closure,
+    Clearances, ClosureConfig, complete_grasp, limit_penetration, grasp_step, preshape, staged_closure,
 )
 from dhoi_bench.retarget.ik import IKConfig, solve_ik
 from dhoi_bench.retarget.realizability import Realizability, realizability
@@ -41,7 +43,7 @@ READABLE_VERSIONS = (1, 2)
 #: part of `RetargetConfig.hash`, so references cached by an older pipeline are never reused.
 #: 2: floating-base ranges widened (`constants.ARM_RANGES`), coupling tendons in the IK, yaw from the forearm,
 #: staged closure (issue 12).
-PIPELINE_VERSION = 3
+PIPELINE_VERSION = 4
 
 
 @dataclass(frozen=True)
@@ -212,22 +214,7 @@ def contact_replay(
 
     `ho`: the `adroit.hand_object_model(parts)` if already compiled (None = compile it)."""
     ho = hand_object_model(parts) if ho is None else ho
-    m, d = ho.model, mujoco.MjData(ho.model)
-    obj = set(int(g) for g in ho.object_geom_ids)
-    out = np.zeros(robot_qpos.shape[0], dtype=bool)
-    quat = np.empty(4)
-    for t in range(robot_qpos.shape[0]):
-        d.qpos[: C.N_JOINTS] = robot_qpos[t]
-        d.mocap_pos[ho.mocap_id] = object_pose[t, :3, 3]
-        mujoco.mju_mat2Quat(quat, object_pose[t, :3, :3].ravel())
-        d.mocap_quat[ho.mocap_id] = quat
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_collision(m, d)
-        for c in d.contact[: d.ncon]:
-            if (int(c.geom1) in obj) != (int(c.geom2) in obj) and c.dist <= contact_distance:
-                out[t] = True
-                break
-    return out
+    return hand_object_distance(ho, robot_qpos, object_pose) <= contact_distance
 
 
 def _validate_inputs(keypoints21: np.ndarray, object_pose: np.ndarray | None, side: str) -> tuple[np.ndarray, np.ndarray]:
@@ -304,24 +291,29 @@ def retarget_trajectory(
     qpos = solve_ik(model, targets, fps, config.ik, mp.correspondence.palm_position_cost, mp.correspondence.palm_orientation_cost)
     ik_qpos = qpos
     ho = hand_object_model(hulls)
-    contact, pregrasp = _contacts(qpos, pose_table, hulls, config.contact_distance, ho)
+    distance = hand_object_distance(ho, qpos, pose_table)
+    contact, pregrasp = _contacts(distance, config.contact_distance)
     closure_start = grasp = None
     if config.closure is not None:
         cc = config.closure
         grasp = grasp_step(pose_table, pregrasp, cc.closure_steps, cc.move_threshold)
-        surface = SurfaceSampler(parts, cc.surface_samples)
+        cl = Clearances(ho)
+        floor = cc.contact_depth - cc.contact_band
         q_close = qpos[grasp]
         if cc.contact_reach is not None:
-            q_close, _, _ = complete_grasp(model, q_close, pose_table[grasp], surface, cc)
-        q_pre, _ = preshape(model, q_close, pose_table[grasp], surface, cc)
+            q_close, _, _ = complete_grasp(cl, q_close, pose_table[grasp], cc)
+        q_close = limit_penetration(cl, q_close[None], pose_table[grasp][None], range(1), floor, cc)[0]
+        q_pre, _ = preshape(cl, q_close, pose_table[grasp], cc)
         qpos, closure_start = staged_closure(qpos, q_pre, q_close, grasp, cc.closure_steps, joint_ranges(model))
-        qpos = limit_penetration(model, qpos, pose_table, surface, range(grasp + 1, qpos.shape[0]), cc.contact_depth / 2, cc)
-        contact, pregrasp = _contacts(qpos, pose_table, hulls, config.contact_distance, ho)
+        qpos = limit_penetration(cl, qpos, pose_table, [t for t in range(closure_start + 1, qpos.shape[0]) if t != grasp],
+                                 floor, cc)
+        distance = hand_object_distance(ho, qpos, pose_table)
+        contact, pregrasp = _contacts(distance, config.contact_distance)
     robot_kp = forward_sites(model, qpos, site_ids(model, C.ROBOT_KEYPOINT_SITES))
     tip_sites = tuple(s for s in C.TIP_SITES if s in targets.sites)
     report = realizability(model, ik_qpos, tip_sites, targets.positions[:, [targets.sites.index(s) for s in tip_sites]],
                            qpos, pose_table, hulls,
-                           grasp if grasp is not None else min(pregrasp + 1, qpos.shape[0] - 1), ho)
+                           grasp if grasp is not None else min(pregrasp + 1, qpos.shape[0] - 1), ho, distance)
     return RobotReference(
         robot_qpos=qpos, robot_keypoints=robot_kp, object_pose=pose_table, pregrasp_step=pregrasp, contact=contact,
         fps=float(fps), object_mirrored=tt.mirrored, table_from_clip=tt.A, scale=float(scale), source=source,
@@ -330,11 +322,12 @@ def retarget_trajectory(
     )
 
 
-def _contacts(qpos: np.ndarray, pose: np.ndarray, parts, contact_distance: float, ho: Any = None) -> tuple[np.ndarray, int]:
-    """(contact (T,) bool, pre-grasp frame) of a kinematic replay (`RobotReference.pregrasp_step`)."""
-    contact = contact_replay(qpos, pose, parts, contact_distance, ho)
+def _contacts(distance: np.ndarray, contact_distance: float) -> tuple[np.ndarray, int]:
+    """(contact (T,) bool, pre-grasp frame) of a kinematic replay (`RobotReference.pregrasp_step`) from its
+    hand-object distances (T,) [m] (`adroit.hand_object_distance`, as `contact_replay`)."""
+    contact = distance <= contact_distance
     first = int(np.argmax(contact)) if contact.any() else -1
-    return contact, (max(first - 1, 0) if first >= 0 else qpos.shape[0] - 1)
+    return contact, (max(first - 1, 0) if first >= 0 else distance.shape[0] - 1)
 
 
 def retarget_hoi_trajectory(

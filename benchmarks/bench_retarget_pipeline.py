@@ -1,0 +1,147 @@
+"""Benchmark: the whole retargeting pipeline on the 8 built-in ground-truth task clips, by stage.
+
+`retarget.reference.retarget_trajectory` from MANO keypoints (the MANO forward kinematics before it is timed
+apart): IK (mink), grasp completion + pre-shape + penetration limit (`retarget.closure`), contact labels and
+the realizability report. Each stage is timed inside the same call (the pipeline's own functions wrapped with a
+timer), so the stage shares add up to the pipeline; each clip is retargeted `--repeats` times, interleaved over
+the tasks, and the fastest repeat is kept (the machine is shared). Speed is frames per second of wall time,
+one process, one thread, and the IK-alone rate of the same run is its reference.
+
+Run: `python benchmarks/bench_retarget_pipeline.py` (writes leaderboards/perf_retarget_pipeline.md).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+import warnings
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+warnings.filterwarnings("ignore", message=".*reward functions were updated.*")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import torch  # noqa: E402
+
+from dhoi_bench.envs import tasks as TK  # noqa: E402
+from dhoi_bench.retarget import reference as R  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+#: (stage name, module, function names timed as that stage)
+STAGES: tuple[tuple[str, object, tuple[str, ...]], ...] = (
+    ("IK", R, ("solve_ik",)),
+    ("closure", R, ("complete_grasp", "preshape", "staged_closure", "limit_penetration")),
+    ("contacts + report", R, ("hand_object_distance", "realizability")),
+)
+
+
+def _timed(fn, bucket: list):
+    def wrapper(*args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            bucket.append(time.perf_counter() - t0)
+    return wrapper
+
+
+def clip_inputs(task: str) -> dict:
+    """Keypoints and everything else `retarget_trajectory` takes for the task's GT clip (untimed), plus the
+    MANO forward-kinematics time [s]."""
+    from dhoi_bench.core.hand.mano import ManoLayer, load_mano
+    from dhoi_bench.core.world.objects import load_object
+    from dhoi_bench.retarget.mapping import FrameInfo
+
+    traj = TK.synth_clip(task)
+    layer = ManoLayer(load_mano(side=traj.side))
+    T = traj.hand_rotmats.shape[0]
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        kp = layer.forward_rotmats(torch.as_tensor(traj.hand_rotmats, dtype=torch.float64),
+                                   torch.as_tensor(np.repeat(np.asarray(traj.betas, dtype=np.float64)[None], T, 0)),
+                                   torch.as_tensor(traj.hand_trans, dtype=torch.float64)).joints.numpy()
+    mano_s = time.perf_counter() - t0
+    pose = np.zeros((T, 4, 4))
+    pose[:, :3, :3], pose[:, :3, 3], pose[:, 3, 3] = traj.obj_rotmat, traj.obj_trans, 1.0
+    name = TK._check_task(task)
+    mesh = load_object(name)
+    return dict(keypoints21=kp, object_pose=pose, side=traj.side,
+                frame_info=FrameInfo(frame=traj.frame, gravity=np.asarray(traj.gravity), T_world_cam=traj.T_world_cam),
+                object_mesh=mesh, fps=float(traj.fps), collision_parts=TK._collision_parts(mesh, name, None),
+                mano_s=mano_s)
+
+
+def run(tasks: list[str], repeats: int) -> list[dict]:
+    torch.set_num_threads(1)
+    inputs = {t: clip_inputs(t) for t in tasks}
+    model, _ = R.hand_model()
+    best: dict[str, dict] = {}
+    originals = {(mod, f): getattr(mod, f) for _, mod, fns in STAGES for f in fns}
+    try:
+        for _ in range(repeats):
+            for task in tasks:  # interleaved: every repeat visits every task
+                buckets: dict[str, list] = defaultdict(list)
+                for stage, mod, fns in STAGES:
+                    for f in fns:
+                        setattr(mod, f, _timed(originals[(mod, f)], buckets[stage]))
+                args = {k: v for k, v in inputs[task].items() if k != "mano_s"}
+                t0 = time.perf_counter()
+                ref = R.retarget_trajectory(**args, model=model)
+                total = time.perf_counter() - t0
+                if task not in best or total < best[task]["total"]:
+                    best[task] = {"total": total, "frames": ref.num_frames, "mano": inputs[task]["mano_s"],
+                                  "report": ref.realizability,
+                                  **{s: sum(buckets[s]) for s, _, _ in STAGES}}
+    finally:
+        for (mod, f), fn in originals.items():
+            setattr(mod, f, fn)
+    return [{"task": t, **best[t]} for t in tasks]
+
+
+def write_table(rows: list[dict], path: Path, repeats: int) -> str:
+    frames = sum(r["frames"] for r in rows)
+    total = sum(r["total"] for r in rows)
+    ik = sum(r["IK"] for r in rows)
+    lines = [
+        "# Retargeting pipeline speed on the built-in ground-truth clips",
+        "",
+        f"Generated by `benchmarks/bench_retarget_pipeline.py` on {platform.processor() or platform.machine()}, "
+        f"one process, one thread, fastest of {repeats} interleaved repeats per clip; load average "
+        f"{os.getloadavg()[0]:.2f} at the end. `retarget_trajectory` from MANO keypoints; MANO forward kinematics "
+        "(before it) is listed apart. Stage times are measured inside the same call.",
+        "",
+        "| task | frames | pipeline [frames/s] | IK alone [frames/s] | pipeline / IK | IK share | closure share "
+        "| contacts + report share | MANO FK [frames/s] | penetration [mm] |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        T = r["frames"]
+        lines.append(
+            f"| {r['task'].removeprefix('relocate_')} | {T} | {T / r['total']:.0f} | {T / r['IK']:.0f} | "
+            f"{r['IK'] / r['total']:.2f} | {r['IK'] / r['total']:.0%} | {r['closure'] / r['total']:.0%} | "
+            f"{r['contacts + report'] / r['total']:.0%} | {T / r['mano']:.0f} | {r['report'].penetration_max_mm:.2f} |")
+    lines.append(f"| all | {frames} | {frames / total:.0f} | {frames / ik:.0f} | {ik / total:.2f} | {ik / total:.0%} | "
+                 f"{sum(r['closure'] for r in rows) / total:.0%} | {sum(r['contacts + report'] for r in rows) / total:.0%} | "
+                 f"{frames / sum(r['mano'] for r in rows):.0f} | {max(r['report'].penetration_max_mm for r in rows):.2f} |")
+    lines += ["", "pipeline / IK: the pipeline's speed as a fraction of the IK's alone in the same run (1 = the "
+              "rest costs nothing).", ""]
+    text = "\n".join(lines)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+    return text
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--tasks", nargs="+", default=list(TK.TASK_NAMES))
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--out", type=Path, default=ROOT / "leaderboards" / "perf_retarget_pipeline.md")
+    a = p.parse_args()
+    print(write_table(run(a.tasks, a.repeats), a.out, a.repeats))
+
+
+if __name__ == "__main__":
+    main()
