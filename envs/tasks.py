@@ -22,7 +22,12 @@ Reference sources (`make_task(name, source=...)`):
   `<cache_dir>/references/<task>-<hash>.npz` (hash of the synth config, the slot and the retarget config).
 - a directory: a trajectory source (`<clip_id>.npz` HOITrajectory files + `source.json`); the first clip of the
   task's object (or `clip_id=`) is retargeted (cached by file content hash).
-- a `.npz` file: a saved `RobotReference`.
+- a `.npz` file: a saved `RobotReference`, used as it is.
+
+The references the suite builds (the default clip and trajectory sources) then pass the physics-aware
+refinement (`envs.refine.refine_reference`, `refine=RefineConfig()`; None skips it), which searches a rigid
+shift of the hand of at most 5 mm that makes the reference execute in MuJoCo; its settings are part of the cache
+key, and the reference's `source` records the shift.
 """
 from __future__ import annotations
 
@@ -34,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from dhoi_bench.core.errors import DhoiError, FormatError, MissingFileError, ValidationError
+from dhoi_bench.envs.refine import RefineConfig
 from dhoi_bench.retarget.reference import RetargetConfig, RobotReference
 
 TASKS: dict[str, str] = {
@@ -144,21 +150,45 @@ def retarget_clip(task: str, traj, cache_dir: str | Path | None = None, config: 
                                    collision_parts=_collision_parts(mesh, object_name, cache_dir))
 
 
-def synth_reference(task: str, cache_dir: str | Path | None = None, config: RetargetConfig = RetargetConfig()) -> RobotReference:
-    """The default (held-out synthetic) reference of `task`, built once and cached on disk."""
+def synth_reference(task: str, cache_dir: str | Path | None = None, config: RetargetConfig = RetargetConfig(),
+                    refine: RefineConfig | None = RefineConfig()) -> RobotReference:
+    """The default (held-out synthetic) reference of `task`, built once (refined unless `refine` is None) and
+    cached on disk."""
     from dhoi_bench.core.world.synth import SynthConfig
 
     object_name = _check_task(task)
     cfg = SynthConfig()
     subject, index = synth_test_slot(object_name)
-    key = hashlib.sha256(json.dumps([asdict(cfg), subject, index, object_name, config.hash(), SYNTH_REFERENCE_VERSION],
-                                    default=str).encode()).hexdigest()[:16]
+    key = hashlib.sha256(json.dumps([asdict(cfg), subject, index, object_name, config.hash(), SYNTH_REFERENCE_VERSION,
+                                     _refine_key(refine)], default=str).encode()).hexdigest()[:16]
     path = _cache_root(cache_dir) / "references" / f"{task}-{key}.npz"
     if path.is_file():
         return RobotReference.load(path)
-    ref = retarget_clip(task, synth_clip(task), cache_dir, config)
+    ref = _refined(task, retarget_clip(task, synth_clip(task), cache_dir, config), refine, cache_dir)
     _save_atomic(ref, path)
     return ref
+
+
+def _refine_key(refine: RefineConfig | None):
+    return None if refine is None else asdict(refine)
+
+
+def _refined(task: str, ref: RobotReference, refine: RefineConfig | None, cache_dir) -> RobotReference:
+    return ref if refine is None else refine_task_reference(task, ref, refine, cache_dir)[0]
+
+
+def refine_task_reference(task: str, ref: RobotReference, refine: RefineConfig = RefineConfig(),
+                          cache_dir: str | Path | None = None):
+    """`envs.refine.refine_reference` of a reference of `task`, rolled out in the task's evaluation env
+    (residual actions) on the object's collision geometry: (refined reference, `Refinement`)."""
+    from dhoi_bench.core.world.objects import load_object
+    from dhoi_bench.envs.refine import refine_reference
+    from dhoi_bench.envs.relocate import RelocateConfig
+
+    object_name = _check_task(task)
+    parts = _collision_parts(load_object(object_name), object_name, cache_dir)
+    env_config = RelocateConfig(action_mode="residual")
+    return refine_reference(ref, lambda r: make_task(task, r, config=env_config, cache_dir=cache_dir), parts, refine)
 
 
 def _file_hash(path: Path) -> str:
@@ -168,6 +198,7 @@ def _file_hash(path: Path) -> str:
 def load_reference(
     task: str, source: str | Path | RobotReference | None = None, clip_id: str | None = None,
     cache_dir: str | Path | None = None, config: RetargetConfig = RetargetConfig(),
+    refine: RefineConfig | None = RefineConfig(),
 ) -> RobotReference:
     """The `RobotReference` a task is bound to (see the module docstring for the kinds of `source`).
 
@@ -177,7 +208,7 @@ def load_reference(
     """
     object_name = _check_task(task)
     if source is None:
-        return synth_reference(task, cache_dir, config)
+        return synth_reference(task, cache_dir, config, refine)
     if isinstance(source, RobotReference):
         return source
     path = Path(source)
@@ -209,13 +240,14 @@ def load_reference(
             if traj.object_name != object_name:
                 continue
             fpath = path / f"{cid}.npz"
-            key = hashlib.sha256(f"{_file_hash(fpath)}-{config.hash()}".encode()).hexdigest()[:16]
+            key = hashlib.sha256(f"{_file_hash(fpath)}-{config.hash()}-{json.dumps(_refine_key(refine))}".encode()).hexdigest()[:16]
             cpath = _cache_root(cache_dir) / "references" / f"{task}-src-{key}.npz"
             if cpath.is_file():
                 return RobotReference.load(cpath)
             mesh = load_object(object_name)
-            ref = retarget_hoi_trajectory(traj, mesh, config, source=f"{src.name}:{src.method}",
-                                          collision_parts=_collision_parts(mesh, object_name, cache_dir))
+            ref = _refined(task, retarget_hoi_trajectory(traj, mesh, config, source=f"{src.name}:{src.method}",
+                                                         collision_parts=_collision_parts(mesh, object_name, cache_dir)),
+                           refine, cache_dir)
             _save_atomic(ref, cpath)
             return ref
         raise ValidationError(f"trajectory source {path} ({src.name}) has no clip of {object_name} for task {task!r}")
@@ -226,7 +258,7 @@ def load_reference(
 def make_task(
     name: str, source: str | Path | RobotReference | None = None, clip_id: str | None = None, *,
     config=None, scene_config=None, render_mode: str | None = None, cache_dir: str | Path | None = None,
-    retarget_config: RetargetConfig = RetargetConfig(),
+    retarget_config: RetargetConfig = RetargetConfig(), refine: RefineConfig | None = RefineConfig(),
 ):
     """Build the `RelocateEnv` of task `name` (e.g. "relocate_mug") bound to the reference from `source`.
 
@@ -236,12 +268,13 @@ def make_task(
         config: `RelocateConfig` (None = defaults: residual actions, evaluation mode).
         scene_config: `SceneConfig` (None = defaults).
         cache_dir: cache root for CoACD parts and references (None = `$DHOI_BENCH_CACHE` or ~/.cache/dhoi-bench).
+        refine: the physics-aware refinement of a reference built here (module docstring); None skips it.
     """
     from dhoi_bench.envs.relocate import RelocateConfig, RelocateEnv
     from dhoi_bench.envs.scene import SceneConfig
 
     object_name = _check_task(name)
-    ref = load_reference(name, source, clip_id, cache_dir, retarget_config)
+    ref = load_reference(name, source, clip_id, cache_dir, retarget_config, refine)
     return RelocateEnv(ref, object_name, config if config is not None else RelocateConfig(),
                        scene_config if scene_config is not None else SceneConfig(), render_mode=render_mode,
                        cache_dir=cache_dir)

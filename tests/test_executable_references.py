@@ -31,6 +31,13 @@ def references(cache_dir):
     return {t: E.load_reference(t, cache_dir=cache_dir) for t in TASKS}
 
 
+@pytest.fixture(scope="module")
+def retargeted(cache_dir):
+    """The references as the retargeting builds them, before the physics-aware refinement (`envs.refine`)
+    shifts the hand: what the staged closure's geometry is designed for."""
+    return {t: E.load_reference(t, cache_dir=cache_dir, refine=None) for t in TASKS}
+
+
 # ------------------------------------------------------------------------------------ A: settled object at reset
 def _perturbed(pose: np.ndarray, kind: str) -> np.ndarray:
     """The reference's object trajectory with an estimate-like error: tilted about its frame-0 origin (20 and 8 deg),
@@ -246,7 +253,7 @@ def _clearances_by_trimesh(ref, t: int, object_name: str) -> dict[str, float]:
 
 @pytest.mark.parametrize("task", ["relocate_mug", "relocate_sugar_box", "relocate_potted_meat_can",
                                   "relocate_master_chef_can"])
-def test_staged_closure_preshape_and_grasp_geometry(task, references):
+def test_staged_closure_preshape_and_grasp_geometry(task, retargeted):
     """Pre-shape (the closure's first frame): the finger distal phalanges 12-26 mm clear of the surface (or
     farther when they never come near), the thumb tip at least 12 mm and the thumb's lower phalanges at least
     5 mm; grasp frame: the four fingertips and the thumb touch (within 3 mm) and no phalanx is more than 2 mm
@@ -259,7 +266,7 @@ def test_staged_closure_preshape_and_grasp_geometry(task, references):
     sits in the handle's opening, where the hulls leave at most 13.3 mm (14.3 mm here); the potted meat can's
     ring finger is 25.5 mm off; the mug's thumb proximal phalanx stays 5.9 mm off with THJ1 and THJ2 at their
     limits."""
-    ref = references[task]
+    ref = retargeted[task]
     pre = _clearances_by_trimesh(ref, ref.closure_start, E.TASKS[task])
     grasp = _clearances_by_trimesh(ref, ref.grasp_step, E.TASKS[task])
     for n in ("C_ffdistal", "C_mfdistal", "C_rfdistal", "C_lfdistal"):
@@ -271,7 +278,7 @@ def test_staged_closure_preshape_and_grasp_geometry(task, references):
     assert min(grasp.values()) > -0.002, grasp
 
 
-def test_staged_closure_moves_all_fingers_together(references, cache_dir):
+def test_staged_closure_moves_all_fingers_together(retargeted, cache_dir):
     """Within the closure window every finger joint is the same fraction of the way from the pre-shape to the
     grasp, except in frames where the linear path would press a phalanx deeper than the contact targets and the
     penetration limit moved it out (`closure.limit_penetration`: then a phalanx sits at that floor, MuJoCo's
@@ -284,7 +291,7 @@ def test_staged_closure_moves_all_fingers_together(references, cache_dir):
     floor = ClosureConfig().contact_depth - ClosureConfig().contact_band
     fingers = [C.ADROIT_JOINTS.index(n) for n in C.FINGER_JOINTS]
     limited = 0
-    for task, ref in references.items():
+    for task, ref in retargeted.items():
         s, g = ref.closure_start, ref.grasp_step
         assert 4 <= g - s <= 12, task
         q_pre, q_g = ref.robot_qpos[s, fingers], ref.robot_qpos[g, fingers]
@@ -301,7 +308,7 @@ def test_staged_closure_moves_all_fingers_together(references, cache_dir):
             np.testing.assert_allclose(frac, (t - s) / (g - s), atol=0.05)
             limited += 1
         np.testing.assert_allclose(ref.robot_qpos[:s, fingers], np.repeat(q_pre[None], s, 0), atol=1e-12)
-    assert limited < sum(r.grasp_step - r.closure_start for r in references.values()) / 2, limited
+    assert limited < sum(r.grasp_step - r.closure_start for r in retargeted.values()) / 2, limited
 
 
 def _collision_parts(task: str, ref, cache_dir) -> list:
