@@ -1,7 +1,9 @@
 """Benchmark: does the downstream score fall as the reconstruction error grows? (issue 13, item 1)
 
 The ground-truth clip of each relocate task (`envs.tasks.synth_clip`) is degraded by one controlled error at a
-time, at five levels, before retargeting (`envs.tasks.retarget_clip`):
+time, at five levels, before the reference is built as the suite builds every reference (`envs.tasks.retarget_clip`,
+then the physics-aware refinement `envs.tasks.refine_task_reference`, whose 5 mm shift must not absorb the
+errors):
 
 | axis | error | levels |
 |---|---|---|
@@ -39,7 +41,7 @@ from scipy.spatial.transform import Rotation
 warnings.filterwarnings("ignore", message=".*reward functions were updated.*")
 
 from dhoi_bench.core.files import atomic_write_bytes  # noqa: E402
-from dhoi_bench.envs.tasks import TASKS, retarget_clip, synth_clip  # noqa: E402
+from dhoi_bench.envs.tasks import TASKS, refine_task_reference, retarget_clip, synth_clip  # noqa: E402
 from dhoi_bench.rl import evaluate_policy, git_commit  # noqa: E402
 
 KNOT_S = 1.0
@@ -140,6 +142,11 @@ def plot(rows: list[dict], out: Path) -> None:
     atomic_write_bytes(out / "dose_response_synth.png", lambda f: f.write(buf.getvalue()))
 
 
+def reference(task: str, clip):
+    """The task's reference of a (degraded) clip as the suite builds it: retargeted, then refined."""
+    return refine_task_reference(task, retarget_clip(task, clip))[0]
+
+
 def main() -> None:
     import trimesh
 
@@ -181,7 +188,7 @@ def main() -> None:
                         rng = np.random.default_rng([args.seed, list(AXES).index(axis), int(level * 100), list(TASKS).index(task), d])
                         deg = degrade(clips[task], axis, level, rng)
                         mets.append(clip_metrics(layers[deg.side], points[task], deg, clips[task]))
-                        vals.append(replay_sr10(task, retarget_clip(task, deg), args.episodes, tmp))
+                        vals.append(replay_sr10(task, reference(task, deg), args.episodes, tmp))
                     per_task[task] = float(np.mean(vals))
                     srs.append(per_task[task])
                 row = {"axis": axis, "level": level, **{k: float(np.mean([m[k] for m in mets])) for k in mets[0]},
@@ -190,7 +197,7 @@ def main() -> None:
                     sr = []
                     for task in args.ppo_tasks:
                         rng = np.random.default_rng([args.seed, 0, int(level * 100), list(TASKS).index(task), 0])
-                        ref = retarget_clip(task, degrade(clips[task], axis, level, rng))
+                        ref = reference(task, degrade(clips[task], axis, level, rng))
                         sr += [ppo_sr10(task, ref, s, tmp) for s in range(args.ppo_seeds)]
                     row["ppo_sr10"] = float(np.mean(sr))
                 if level == 0:

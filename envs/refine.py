@@ -6,19 +6,21 @@ early on one side pushes the object away while it closes (`leaderboards/replay_p
 1 degree hand error flips the mustard bottle and the clamp between 0 and 100 %). So, per reference:
 
 1. candidates: a constant shift d (3,) [m] of the arm's translation joints (ARTx, ARTy, ARTz), applied to every
-   frame (the whole hand trajectory moves rigidly relative to the object; `shifted`); d = 0 is always a
-   candidate;
+   frame (the whole hand trajectory moves rigidly relative to the object; `shifted`), after which the fingers of
+   every frame from the closure on are kept out of the object as the retargeting keeps them
+   (`retarget.closure.limit_penetration`, fingers only: the shift moves the palm, the fingertips stay on the
+   surface); d = 0 is always a candidate, and one that breaks the realizability limits (2 mm penetration, 2
+   fingertips touching at the grasp frame) never is;
 2. each candidate is rolled out open loop (zero residual, evaluation mode) in the task's env for `seeds` start
    poses drawn from `REFINE_SEED` on (disjoint from the scored evaluation episodes, `dhoi_bench.rl.EVAL_SEED`,
    and the periodic ones, `PERIODIC_EVAL_SEED`), scored by `cost`: the object's final distance to the goal plus
    its mean distance to the reference's object over the episode [m];
 3. cross-entropy search: `iterations` rounds of `samples` candidates from N(mean, std) clipped to +-`max_shift`
-   per axis, the `elite` best refit the mean and std (std starts at `shift_std`); a candidate that presses the
-   hand deeper than the realizability bound (2 mm) is not rolled out; the best candidate overall wins, and only
-   if it beats d = 0.
+   per axis, the `elite` best refit the mean and std (std starts at `shift_std`); the best candidate overall
+   wins, and only if it beats d = 0.
 
 The budget per clip is `iterations` x `samples` + 1 rollouts of `seeds` episodes each (default 2 x 8 + 1 = 17 x
-2 = 34 episodes, 2-6 s on one core). `max_shift` (5 mm) bounds what the stage can hide: it can absorb a few
+2 = 34 episodes, 1-8 s on one core). `max_shift` (5 mm) bounds what the stage can hide: it can absorb a few
 millimetres of reconstruction error, not the 10-40 mm of the dose-response levels.
 
 Glossary: T frames, J = 30 joints.
@@ -120,8 +122,9 @@ def refine_reference(ref, make_env, parts, config: RefineConfig = RefineConfig()
             (`envs.tasks.refine_task_reference` binds it); parts: the object's collision geometry (convex parts,
             in the object frame as the reference's object pose places it).
 
-    A candidate whose shifted reference presses the hand deeper into the object than the realizability bound
-    (`retarget.realizability.LIMITS`, measured on the collision geometry in every frame) is not rolled out; the
+    A candidate whose shifted reference presses the hand deeper into the object than the realizability bound or
+    leaves fewer fingertips touching it at the grasp frame (`retarget.realizability.LIMITS`, on the collision
+    geometry) is not rolled out; the
     returned reference's realizability report carries its own penetration and fingertips in contact (the IK's
     fingertip errors are the unshifted reference's).
     """
@@ -130,12 +133,16 @@ def refine_reference(ref, make_env, parts, config: RefineConfig = RefineConfig()
     depth = _Depth(parts, ref.object_mirrored)
     rollouts = 0
 
+    def candidate(d: np.ndarray):
+        return depth.limited(shifted(ref, d)) if d.any() else ref
+
     def evaluate(d: np.ndarray) -> float:
         nonlocal rollouts
-        if depth.penetration_mm(shifted(ref, d)) > LIMITS["penetration_max_mm"]:
+        c = candidate(d)
+        if depth.penetration_mm(c) > LIMITS["penetration_max_mm"] or depth.tips_in_contact(c) < LIMITS["tips_in_contact"]:
             return np.inf
         rollouts += 1
-        env = make_env(shifted(ref, d))
+        env = make_env(candidate(d))
         if env.config.action_mode != "residual" or env.config.training:
             raise ValidationError("refine_reference: make_env must give a residual-mode env in evaluation mode")
         try:
@@ -164,7 +171,7 @@ def refine_reference(ref, make_env, parts, config: RefineConfig = RefineConfig()
         best_d, best_c = zero, c0
     report = Refinement(shift=best_d, cost=best_c, cost_unrefined=c0, rollouts=rollouts)
     shift_mm = " ".join(f"{1e3 * v:+.1f}" for v in best_d)
-    out = shifted(ref, best_d) if best_d.any() else ref
+    out = candidate(best_d)
     if best_d.any() and ref.realizability is not None:
         out = dataclasses.replace(out, realizability=dataclasses.replace(
             ref.realizability, penetration_max_mm=depth.penetration_mm(out), tips_in_contact=depth.tips_in_contact(out)))
@@ -181,6 +188,19 @@ class _Depth:
         if mirrored:
             parts = [(np.asarray(v) * np.array([-1.0, 1.0, 1.0]), np.asarray(f)[:, ::-1].copy()) for v, f in parts]
         self.ho = hand_object_model(parts)
+
+    def limited(self, ref):
+        """`ref` with the fingers of every frame from its closure on kept out of the object as the retargeting
+        keeps them (fingers-only `retarget.closure.limit_penetration` at the contact targets' depth)."""
+        from dhoi_bench.retarget.closure import Clearances, ClosureConfig, limit_penetration
+
+        if ref.closure_start is None:
+            return ref
+        cc = ClosureConfig()
+        frames = range(ref.closure_start + 1, ref.num_frames)
+        q = limit_penetration(Clearances(self.ho), ref.robot_qpos, ref.object_pose, frames,
+                              cc.contact_depth - cc.contact_band, cc, base=False)
+        return shifted(dataclasses.replace(ref, robot_qpos=q), np.zeros(3))
 
     def penetration_mm(self, ref) -> float:
         """Deepest penetration of the hand into the object over the reference's frames [mm] (0 if none)."""

@@ -339,10 +339,11 @@ def staged_closure(
 
 
 def limit_penetration(cl: Clearances, qpos: np.ndarray, object_pose: np.ndarray, frames: Sequence[int], floor: float,
-                      config: ClosureConfig = ClosureConfig()) -> np.ndarray:
+                      config: ClosureConfig = ClosureConfig(), base: bool = True) -> np.ndarray:
     """(T, J) `qpos` with every frame in `frames` where a phalanx is deeper than `floor` [m] (negative: inside)
     moved out to it (`Clearances.solve`, lower bound `floor` on every phalanx of `CLEARANCE_GEOMS`, no upper
-    bound; fingers first, the wrist where they cannot); other frames and the arm are unchanged.
+    bound; fingers first, and `BASE_JOINTS` where they cannot unless `base` is False); other frames and the arm's
+    rotations are unchanged.
 
     After the grasp frame the fingers are the retargeted human ones plus the completion's offset while the arm
     follows the human wrist, so the IK's frame-to-frame wobble of a few mm drives phalanges deeper than the
@@ -357,5 +358,5 @@ def limit_penetration(cl: Clearances, qpos: np.ndarray, object_pose: np.ndarray,
     c = np.array([cl.at(q[t], object_pose[t])[0].min() for t in frames])
     deep = frames[c < floor - config.tolerance]
     for t in deep:
-        q[t], _ = cl.solve(q[t], object_pose[t], low, high, config, wrist=True)
+        q[t], _ = cl.solve(q[t], object_pose[t], low, high, config, wrist=base)
     return q
