@@ -382,7 +382,7 @@ def test_realizability_report_stored_and_catches_an_unreachable_reference(tmp_pa
 
 def test_builtin_references_are_realizable(references):
     """Every built-in GT reference: median fingertip FK error under 5 mm, penetration under the documented limit
-    (`realizability.LIMITS`, 5 mm; measured 1.8-4.8 mm, the clamp deepest), coupling under 0.05 rad, at least 2
+    (`realizability.LIMITS`, 2 mm; measured 1.2-1.9 mm after the refinement), coupling under 0.05 rad, at least 2
     fingertips touching at the grasp frame."""
     from dhoi_bench.retarget.realizability import LIMITS
 
@@ -391,3 +391,26 @@ def test_builtin_references_are_realizable(references):
         assert rep is not None and rep.tip_error_median_mm < 5.0, (task, rep)
         assert rep.penetration_max_mm < LIMITS["penetration_max_mm"], (task, rep)
         assert rep.coupling_violation_rad < 0.05 and rep.tips_in_contact >= 2, (task, rep)
+
+
+@pytest.mark.parametrize("task", ["relocate_cracker_box", "relocate_sugar_box"])
+def test_contact_targets_lie_on_the_surface_and_clearances_match_an_exact_oracle(task, retargeted, cache_dir):
+    """On the two box grasps (convex objects: the collision hull is the mesh), every distal phalanx at the grasp
+    frame is a contact target and lies at the targets' depth, 1 mm inside, within 0.75 mm (band 0.25 + solver
+    tolerance 0.25 + 0.25 for the oracle's 9 axis samples), measured independently by trimesh's signed distance
+    to the exact mesh (measured: 0.51-1.26 mm inside); and the solver's clearances (MuJoCo's contact distances)
+    agree with that oracle within 0.3 mm on every phalanx in the pre-shape, where they are 5-30 mm."""
+    from dhoi_bench.retarget.adroit import hand_object_model
+    from dhoi_bench.retarget.closure import CLEARANCE_GEOMS, Clearances, ClosureConfig, DISTAL_GEOMS
+
+    ref = retargeted[task]
+    grasp = _clearances_by_trimesh(ref, ref.grasp_step, E.TASKS[task])
+    for n in DISTAL_GEOMS:
+        assert abs(grasp[n] - ClosureConfig().contact_depth) <= 7.5e-4, (n, grasp[n])
+    cl = Clearances(hand_object_model(_collision_parts(task, ref, cache_dir)))
+    s = ref.closure_start
+    got = cl.at(ref.robot_qpos[s], ref.object_pose[s])[0]
+    oracle = _clearances_by_trimesh(ref, s, E.TASKS[task])
+    for k, n in enumerate(CLEARANCE_GEOMS):
+        if oracle[n] < 0.04:  # MuJoCo reports pairs within its 5 cm margin
+            assert abs(got[k] - oracle[n]) < 3e-4, (n, got[k], oracle[n])
