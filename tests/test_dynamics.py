@@ -146,21 +146,69 @@ def test_invalid_models_raise():
         other.anchor_link_ids
 
 
-STAR_TREE = (-1,) + (0,) * 15  # two depths: the smallest unrolled RNEA graph (the kernel is unrolled per depth)
+def _kernel_args(hd: HandDynamics, schedule: str, dtype=torch.float64):
+    """(schedule, params, order, inv_order) of `rnea_forward`/`rnea_vjp` for the per-depth or per-link walk."""
+    from dhoi_bench.core.physics.rnea import depth_schedule
+
+    p, g, o, io = hd._params(dtype, torch.device("cpu"))
+    if schedule == "depth":
+        return depth_schedule(hd._levels, g), p, o, io
+    return hd._link_schedule, hd._link_params(dtype, torch.device("cpu")), None, None
 
 
-def test_compiled_kernel_matches_eager():
-    """Inductor's compiled `rnea_kernel` (torch.compile, default mode) = the eager kernel: tau and d|tau|^2/dq.
+@pytest.mark.parametrize("schedule", ["depth", "link"])
+def test_adjoint_kernel_equals_autograd(model, schedule):
+    """The hand-written backward (`rnea_vjp`) = autograd through the forward kernel, for all three inputs, on both
+    walks of the tree; also with per-frame inertial parameters and gravity (as the batched physics loss uses)."""
+    from dhoi_bench.core.physics.rnea import rnea_forward, rnea_vjp
 
-    One compilation, sized for CI: a training graph (forward and backward; its forward gives the values) of a
-    two-depth tree, float64, static shapes (`dynamic=False`), compiled in-process (`compile_threads=1`, no worker
-    pool to start). Measured with a cold inductor cache: ~33 s of CPU time (about the wall time on 2 free cores;
-    70-80 s wall with the 2 cores shared by ~6 jobs). The MANO tree through `enable_compile` (float32 and float64
-    inference graphs with dynamic shapes, then a float32 training graph) took 330 s. Compile time grows with the
-    tree's depth count, not with links or frames: every per-depth operation of the kernel is in this graph, but
-    of the parent gathers only the broadcast from the root (the `same` and `index` gathers of deeper trees are
-    checked eagerly against MuJoCo above). Tolerance 1e-12: both evaluate the same float64 expressions, inductor
-    only fuses and reorders them.
+    sch, p, o, io = _kernel_args(model, schedule)
+    q, qd, qdd = random_states(9, seed=11)
+    g = torch.Generator().manual_seed(12)
+    lam = torch.randn(9, 51, generator=g, dtype=torch.float64)
+    per_frame = tuple(x * (1.0 + 0.1 * torch.rand(16, 9, generator=g, dtype=torch.float64)) for x in p)
+    grav_frames = model.gravity[:, None] + torch.randn(3, 9, generator=g, dtype=torch.float64)
+    for params, grav in ((p, model.gravity), (per_frame, grav_frames)):
+        xs = [x.clone().requires_grad_() for x in (q, qd, qdd)]
+        tau_t = rnea_forward(sch, *(x.t() for x in xs), grav, params, o, io)
+        ref = torch.autograd.grad((tau_t * lam.t()).sum(), xs)
+        got = rnea_vjp(sch, q.t(), qd.t(), qdd.t(), grav, params, lam.t(), o, io)
+        for a, b in zip(got, ref):
+            assert (a.t() - b).abs().max() <= 1e-12 * b.abs().max()
+    # both walks give the same forward values
+    tau = rnea_forward(sch, q.t(), qd.t(), qdd.t(), model.gravity, p, o, io).t()
+    torch.testing.assert_close(tau, model.inverse_dynamics(q, qd, qdd), rtol=1e-13, atol=1e-13)
+
+
+@pytest.mark.parametrize("schedule", ["depth", "link"])
+def test_gradcheck_adjoint_function(schedule):
+    """float64 gradcheck of `RneaFunction` (the compiled path's autograd node) with the eager kernels bound."""
+    from dhoi_bench.core.physics.rnea import RneaFunction, rnea_forward, rnea_vjp, transpose_copy
+
+    hd = synthetic_model(RANDOM_TREE)
+    sch, p, o, io = _kernel_args(hd, schedule)
+    fwd = lambda q, qd, qdd: rnea_forward(sch, q, qd, qdd, hd.gravity, p, o, io)  # noqa: E731
+    vjp = lambda q, qd, qdd, tb: rnea_vjp(sch, q, qd, qdd, hd.gravity, p, tb, o, io)  # noqa: E731
+    q, qd, qdd = (x[:2].clone().requires_grad_() for x in random_states(2, seed=13))
+    apply = lambda *x: RneaFunction.apply(fwd, vjp, transpose_copy, *x)  # noqa: E731
+    assert torch.autograd.gradcheck(apply, (q, qd, qdd), eps=1e-6, atol=1e-6, rtol=1e-5)
+    tau = apply(q, qd, qdd)
+    torch.testing.assert_close(tau, hd.inverse_dynamics(q, qd, qdd), rtol=1e-13, atol=1e-13)
+
+
+STAR_TREE = (-1,) + (0,) * 15  # two depths: the smallest per-depth RNEA graph (the kernel is unrolled per group)
+
+
+def test_compiled_kernels_match_eager():
+    """Inductor's compiled `rnea_forward` and `rnea_vjp` (torch.compile, the options `enable_compile` uses) = the
+    eager kernels.
+
+    Sized for CI: inference graphs of the per-depth walk of a two-depth tree (two groups; `enable_compile` compiles
+    the same two functions over the 16 groups of `link_schedule`, whose eager values are checked against autograd
+    and MuJoCo above), float64, static shapes (`dynamic=False`), compiled in-process (`compile_threads=1`).
+    Tolerance 1e-12: both evaluate the same float64 expressions, inductor only fuses and reorders them. Cold inductor
+    cache: 81 s wall (72 s CPU) on the 2 shared cores. The MANO tree's per-link kernels through `enable_compile`
+    (dynamic shapes, float32) take 390-470 s cold (leaderboards/perf_dynamics.md).
     """
     from torch._inductor import config as inductor_config
     from torch._inductor.cpp_builder import get_cpp_compiler
@@ -169,32 +217,34 @@ def test_compiled_kernel_matches_eager():
         get_cpp_compiler()
     except Exception as exc:  # noqa: BLE001 - InvalidCxxCompiler and its kin
         pytest.skip(f"torch.compile's inductor backend needs a C++ compiler (g++ or clang++): {exc}")
-    from dhoi_bench.core.physics.dynamics import rnea_kernel
+    from dhoi_bench.core.physics.rnea import rnea_forward, rnea_vjp
 
     hd = synthetic_model(STAR_TREE)
+    sch, p, o, io = _kernel_args(hd, "depth")
     q, qd, qdd = random_states(8, seed=7)
-    p, g, o, io = hd._params(q.dtype, q.device)
-    results = []
+    lam = torch.randn(51, 8, generator=torch.Generator().manual_seed(8), dtype=torch.float64)
+    args = (sch, q.t().contiguous(), qd.t().contiguous(), qdd.t().contiguous(), hd.gravity, p)
+    opts = {"max_fusion_size": 1_000_000}
     try:
         with inductor_config.patch(compile_threads=1):
-            for kernel in (rnea_kernel, torch.compile(rnea_kernel, dynamic=False)):
-                qg = q.clone().requires_grad_()
-                tau = kernel(hd._levels, g, qg, qd, qdd, hd.gravity, o, io, p)
-                tau.square().sum().backward()
-                results.append((tau.detach(), qg.grad))
+            tau_c = torch.compile(rnea_forward, dynamic=False, options=opts)(*args, o, io)
+            grads_c = torch.compile(rnea_vjp, dynamic=False, options=opts)(*args, lam, o, io)
     finally:
         torch._dynamo.reset()
-    (tau_e, grad_e), (tau_c, grad_c) = results
+    tau_e, grads_e = rnea_forward(*args, o, io), rnea_vjp(*args, lam, o, io)
     torch.testing.assert_close(tau_c, tau_e, rtol=1e-12, atol=1e-12)
-    torch.testing.assert_close(grad_c, grad_e, rtol=1e-12, atol=1e-12)
-    torch.testing.assert_close(tau_e, synthetic_model(STAR_TREE).inverse_dynamics(q, qd, qdd), rtol=0, atol=0)
+    for a, b in zip(grads_c, grads_e):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(tau_e.t(), hd.inverse_dynamics(q, qd, qdd), rtol=0, atol=0)
 
 
-def test_enable_compile_routes_through_the_compiled_kernel_and_falls_back():
-    """`enable_compile` swaps in torch.compile's kernel and keeps eager, with a warning, when compilation fails.
+def test_enable_compile_routes_through_the_compiled_kernels_and_falls_back():
+    """`enable_compile` swaps in torch.compile's forward and adjoint kernels (inference without grad, the
+    `RneaFunction` node with grad) and keeps eager, with a warning, when compilation or a compiled call fails.
 
-    Backend: dynamo's graph run as is (a few seconds; inductor's code is checked above), float32 as the
-    warm-up, so that the graph is traced once."""
+    Backend: dynamo's graph run as is (inductor's code is checked above), over the per-depth walk (small graphs:
+    seconds to trace; the per-link walk's graphs take minutes); float32 as the warm-up, so that each graph is traced
+    once."""
     runs = []
 
     def counting_backend(gm, example_inputs):
@@ -204,17 +254,38 @@ def test_enable_compile_routes_through_the_compiled_kernel_and_falls_back():
         return run
 
     q, qd, qdd = (x.float() for x in random_states(16, seed=3))
-    ref = synthetic_model(STAR_TREE).inverse_dynamics(q, qd, qdd)
+    eager = synthetic_model(STAR_TREE)
+    ref = eager.inverse_dynamics(q, qd, qdd)
+    qg = q.clone().requires_grad_()
+    eager.inverse_dynamics(qg, qd, qdd).square().sum().backward()
+    ref_grad = qg.grad.clone()
     try:
         hd = synthetic_model(STAR_TREE)
-        assert hd.enable_compile(backend=counting_backend) and hd.compiled and len(runs) == 1  # the warm-up
-        torch.testing.assert_close(hd.inverse_dynamics(q, qd, qdd), ref, rtol=1e-6, atol=1e-6)
-        assert len(runs) == 2  # through the compiled kernel (another batch size, dynamic shapes: no retrace)
+        assert hd.enable_compile(walk="depth", backend=counting_backend) and hd.compiled
+        assert len(runs) == 4  # the warm-ups: forward, adjoint, the two transposes
+        assert hd.compile_seconds is not None and hd.compile_seconds > 0
+        torch.testing.assert_close(hd.inverse_dynamics(q, qd, qdd), ref, rtol=1e-5, atol=1e-5)
+        assert len(runs) == 4 + 4  # 3 transposes and the forward (another batch size, dynamic shapes: no retrace)
+        qg.grad = None
+        hd.inverse_dynamics(qg, qd, qdd).square().sum().backward()
+        # transposes in (3) and of q's gradient (1), forward and adjoint; tau_bar = 2 tau has tau's layout, (N, 51)
+        # with (Q, N) storage, and goes in without a copy
+        assert len(runs) == 8 + 6
+        torch.testing.assert_close(qg.grad, ref_grad, rtol=1e-4, atol=1e-4 * float(ref_grad.abs().max()))
         bad = synthetic_model(STAR_TREE)
+        with pytest.raises(ValidationError):
+            bad.enable_compile(walk="breadth")
         with pytest.warns(UserWarning, match="torch.compile of the RNEA kernel failed.*no_such_backend"):
-            assert not bad.enable_compile(backend="no_such_backend")  # as an unavailable backend fails
+            assert not bad.enable_compile(walk="depth", backend="no_such_backend")  # as an unavailable backend fails
         assert not bad.compiled
         torch.testing.assert_close(bad.inverse_dynamics(q, qd, qdd), ref, rtol=0, atol=0)
+
+        def broken(*args):
+            raise RuntimeError("compiled kernel crashed")
+        hd._compiled = (broken, broken, broken)
+        with pytest.warns(UserWarning, match="crashed.*falling back to eager"):
+            torch.testing.assert_close(hd.inverse_dynamics(q, qd, qdd), ref, rtol=0, atol=0)
+        assert not hd.compiled
     finally:
         torch._dynamo.reset()
 

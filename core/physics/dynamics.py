@@ -15,16 +15,22 @@ Model (the paper's Eq. `id`, `tau = M(q) qdd + C(q, qd) qd + g(q)`):
   order, so its qpos of the three hinges equals (a, b, c) above. Its `qfrc_inverse` is our `tau`.
 - `tau (..., 51)`: [force on the root [N] in world axes, then torques [N m] about each hinge axis].
 
-Fast path: the recursive Newton-Euler algorithm (RNEA) walks the tree by depth with all links of one depth
-batched (for MANO: root, then 5 fingers x 3 levels), and every rotation is an elementary rotation about a
-coordinate axis written out component-wise on (L, N) tensors -- no batched 3x3 matmul, no cross-product kernel.
-`HandDynamics.enable_compile()` wraps that kernel with `torch.compile` (inductor fuses it into a few loops);
-when compilation fails (no C++ compiler, unsupported platform) it falls back to the eager kernel with a warning.
-Measured (benchmarks/bench_dynamics.py, leaderboards/perf_dynamics.md): on 2 loaded cores prefer
-`torch.set_num_threads(1)`; 2 intra-op threads on a busy machine made the eager backward several times slower.
+Kernels (`dhoi_bench.core.physics.rnea`): the recursive Newton-Euler algorithm (RNEA) with every rotation an
+elementary rotation about a coordinate axis written out component-wise, and its hand-written adjoint (the
+backward pass), joined by an `autograd.Function`. Eager, the tree is walked by depth with all links of one depth
+batched (for MANO: root, then 5 fingers x 3 depths). `HandDynamics.enable_compile()` switches to one group per
+link, every operation pointwise over frames, and compiles the forward and the adjoint kernel with `torch.compile`
+(inductor fuses each into a single vectorised loop); when compilation fails (no C++ compiler, unsupported
+platform) it falls back to the eager kernels with a warning. Throughput and compile times:
+benchmarks/bench_dynamics.py, leaderboards/perf_dynamics.md (1e4 frames, float32, one thread, against a per-frame
+mj_inverse loop in the same run: eager fwd 5-6x, fwd+bwd 2x; compiled fwd 20-29x, fwd+bwd 9-13x depending on
+the load of the shared 2-core machine; the previous compiled path, AOTAutograd through the per-depth kernel,
+3-4x). On 2 loaded cores prefer `torch.set_num_threads(1)`; 2 intra-op threads on a busy machine made the eager
+backward several times slower.
 """
 from __future__ import annotations
 
+import time
 import warnings
 from typing import Callable, Sequence
 
@@ -33,6 +39,8 @@ import torch
 
 from dhoi_bench.core.errors import NotAvailableError, ShapeError, ValidationError, check_shape
 from dhoi_bench.core.physics.kinematics import forward_kinematics, point_jacobian, point_positions
+from dhoi_bench.core.physics.rnea import (RneaFunction, depth_schedule, link_schedule, rnea_forward, rnea_kernel,
+                                          rnea_vjp, transpose_copy)
 
 __all__ = ["HandDynamics", "MANO_PARENTS", "NQ", "DEFAULT_GRAVITY", "DEFAULT_DENSITY", "rnea_kernel",
            "mesh_part_mass_properties", "part_surfaces"]
@@ -45,167 +53,6 @@ DEFAULT_DENSITY = 1100.0  # kg/m^3, soft tissue + bone (the related work uses 10
 # 10-12 ring, 13-15 thumb)
 _TIP_LINKS = (15, 3, 6, 12, 9)
 _MCP_LINKS = (1, 4, 7, 10)
-
-# ---------------------------------------------------------------- component-wise 3-vector algebra
-def _rz_t(c, s, v):  # Rz(a)^T v
-    return (c * v[0] + s * v[1], c * v[1] - s * v[0], v[2])
-
-
-def _rx_t(c, s, v):  # Rx(b)^T v
-    return (v[0], c * v[1] + s * v[2], c * v[2] - s * v[1])
-
-
-def _ry_t(c, s, v):  # Ry(c)^T v
-    return (c * v[0] - s * v[2], v[1], s * v[0] + c * v[2])
-
-
-def _rz(c, s, v):
-    return (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
-
-
-def _rx(c, s, v):
-    return (v[0], c * v[1] - s * v[2], s * v[1] + c * v[2])
-
-
-def _ry(c, s, v):
-    return (c * v[0] + s * v[2], v[1], c * v[2] - s * v[0])
-
-
-def _cross(a, b):
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def _add(a, b):
-    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
-
-
-def _gather(v, spec):
-    """Parent values (Lp, N) -> one row per child, by a static gather spec."""
-    kind, idx = spec
-    if kind == "same":
-        return v
-    if kind == "bcast":  # one parent for all children
-        return tuple(x[idx:idx + 1] for x in v)
-    return tuple(x.index_select(0, idx) for x in v)
-
-
-def _scatter(v, spec, n_parent):
-    kind, idx = spec
-    if kind == "same":
-        return v
-    if kind == "bcast":
-        s = tuple(x.sum(0, keepdim=True) for x in v)
-        if n_parent == 1:
-            return s
-        z = torch.zeros_like(v[0][:1]).expand(n_parent, -1)
-        return tuple(torch.cat([z[:idx], si, z[idx + 1:]], 0) for si in s)
-    z = torch.zeros((n_parent, v[0].shape[1]), dtype=v[0].dtype, device=v[0].device)
-    return tuple(z.index_add(0, idx, x) for x in v)
-
-
-# ---------------------------------------------------------------- the RNEA kernel
-def rnea_kernel(levels: Sequence[tuple[int, int]], gather: Sequence, q: torch.Tensor, qd: torch.Tensor,
-                qdd: torch.Tensor, grav: torch.Tensor, order: torch.Tensor, inv_order: torch.Tensor,
-                params: Sequence[torch.Tensor]) -> torch.Tensor:
-    """Recursive Newton-Euler pass over N frames; pure function of its tensors.
-
-    Args:
-        levels: static (start, stop) rows of each tree depth in the depth-sorted link order.
-        gather: static per-depth parent specs ("same"|"bcast"|"index", index) into the previous depth (None at 0).
-        q, qd, qdd: (N, 51) generalized coordinates, velocities, accelerations.
-        grav: (3,) gravity [m/s^2] in world axes.
-        order: (16,) link ids sorted by depth; inv_order its inverse permutation.
-        params: 13 tensors (16, 1) in depth order: mass, com (3) and inertia about com (xx, yy, zz, xy, xz, yz)
-            in the link frame, offset J_j - J_parent (3).
-    Returns:
-        tau (N, 51).
-    """
-    n = q.shape[0]
-    m, cx, cy, cz, ixx, iyy, izz, ixy, ixz, iyz, rx, ry, rz = params
-
-    def angles(x):  # (N, 51) -> (3, 16, N) in depth order
-        return x[:, 3:].reshape(n, 16, 3).index_select(1, order).permute(2, 1, 0).contiguous()
-
-    e, ed, edd = angles(q), angles(qd), angles(qdd)
-    sizes = [s1 - s0 for s0, s1 in levels]
-    # per level, per hinge (z, x, y): (L, N) views made by split/unbind, whose backward is one cat/stack
-    # (indexing the (3, 16, N) tensors per level would cost a full-size zero tensor per slice in backward)
-    def per_level(x):
-        return [lv.unbind(0) for lv in x.split(sizes, 1)]
-    ce, se, ed, edd = per_level(torch.cos(e)), per_level(torch.sin(e)), per_level(ed), per_level(edd)
-    trans_acc = qdd[:, :3].t().unbind(0)
-    own_f, own_n, saved = [], [], []
-    w = al = a = None
-    for d, (s0, s1) in enumerate(levels):
-        sl = slice(s0, s1)
-        if d == 0:
-            zero = torch.zeros_like(trans_acc[0]).unsqueeze(0)
-            w = (zero, zero, zero)
-            al = (zero, zero, zero)
-            a = tuple((trans_acc[k] - grav[k]).unsqueeze(0) for k in range(3))
-        else:
-            wp, alp, ap = _gather(w, gather[d]), _gather(al, gather[d]), _gather(a, gather[d])
-            r = (rx[sl], ry[sl], rz[sl])
-            a = _add(ap, _add(_cross(alp, r), _cross(wp, _cross(wp, r))))
-            w, al = wp, alp
-        # hinge z (a)
-        c, s, qdi, qddi = ce[d][0], se[d][0], ed[d][0], edd[d][0]
-        w, al, a = _rz_t(c, s, w), _rz_t(c, s, al), _rz_t(c, s, a)
-        w = (w[0], w[1], w[2] + qdi)
-        al = (al[0] + w[1] * qdi, al[1] - w[0] * qdi, al[2] + qddi)
-        # hinge x (b)
-        c, s, qdi, qddi = ce[d][1], se[d][1], ed[d][1], edd[d][1]
-        w, al, a = _rx_t(c, s, w), _rx_t(c, s, al), _rx_t(c, s, a)
-        w = (w[0] + qdi, w[1], w[2])
-        al = (al[0] + qddi, al[1] + w[2] * qdi, al[2] - w[1] * qdi)
-        # hinge y (c)
-        c, s, qdi, qddi = ce[d][2], se[d][2], ed[d][2], edd[d][2]
-        w, al, a = _ry_t(c, s, w), _ry_t(c, s, al), _ry_t(c, s, a)
-        w = (w[0], w[1] + qdi, w[2])
-        al = (al[0] - w[2] * qdi, al[1] + qddi, al[2] + w[0] * qdi)
-        # own wrench about the link origin, link frame
-        com = (cx[sl], cy[sl], cz[sl])
-        acom = _add(a, _add(_cross(al, com), _cross(w, _cross(w, com))))
-        mm = m[sl]
-        f = (mm * acom[0], mm * acom[1], mm * acom[2])
-        i0, i1, i2, i3, i4, i5 = ixx[sl], iyy[sl], izz[sl], ixy[sl], ixz[sl], iyz[sl]
-        ia = (i0 * al[0] + i3 * al[1] + i4 * al[2], i3 * al[0] + i1 * al[1] + i5 * al[2],
-              i4 * al[0] + i5 * al[1] + i2 * al[2])
-        iw = (i0 * w[0] + i3 * w[1] + i4 * w[2], i3 * w[0] + i1 * w[1] + i5 * w[2],
-              i4 * w[0] + i5 * w[1] + i2 * w[2])
-        own_f.append(f)
-        own_n.append(_add(_add(ia, _cross(w, iw)), _cross(com, f)))
-    # backward pass, deepest level first
-    child_f = child_n = None
-    taus = [None] * len(levels)
-    root_force = None
-    for d in range(len(levels) - 1, -1, -1):
-        s0, s1 = levels[d]
-        sl = slice(s0, s1)
-        fo, no = own_f[d], own_n[d]
-        if child_f is not None:
-            fo, no = _add(fo, child_f), _add(no, child_n)
-        t_c = no[1]
-        c, s = ce[d][2], se[d][2]
-        fo, no = _ry(c, s, fo), _ry(c, s, no)
-        t_b = no[0]
-        c, s = ce[d][1], se[d][1]
-        fo, no = _rx(c, s, fo), _rx(c, s, no)
-        t_a = no[2]
-        c, s = ce[d][0], se[d][0]
-        fo, no = _rz(c, s, fo), _rz(c, s, no)
-        taus[d] = torch.stack([t_a, t_b, t_c], 0)  # (3, L, N)
-        if d == 0:
-            root_force = torch.stack(fo, 0)[:, 0]  # (3, N)
-        else:
-            r = (rx[sl], ry[sl], rz[sl])
-            np_ = _add(no, _cross(r, fo))
-            n_par = levels[d - 1][1] - levels[d - 1][0]
-            child_f = _scatter(fo, gather[d], n_par)
-            child_n = _scatter(np_, gather[d], n_par)
-    tau_links = torch.cat(taus, 1).index_select(1, inv_order).permute(2, 1, 0).reshape(n, 48)
-    return torch.cat([root_force.t(), tau_links], 1)
-
 
 # ---------------------------------------------------------------- mesh mass properties
 def part_surfaces(verts: np.ndarray, faces: np.ndarray, part_of_face: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -284,7 +131,8 @@ def mesh_part_mass_properties(tris: np.ndarray, part: np.ndarray, n_parts: int, 
 
 
 class HandDynamics:
-    """Rigid-body model of the hand: holds the tree and the inertial tensors; the maths is in `rnea_kernel`.
+    """Rigid-body model of the hand: holds the tree and the inertial tensors; the maths is in
+    `dhoi_bench.core.physics.rnea`.
 
     Attributes (float64 tensors): parents (16,) int, joints_rest (16, 3) [m], link_mass (16,) [kg],
     link_com (16, 3) [m] in the rest world frame, link_inertia (16, 3, 3) [kg m^2] about the com, gravity (3,).
@@ -316,8 +164,12 @@ class HandDynamics:
             raise ValidationError("link_inertia must be positive definite")
         self._build_levels()
         self._param_cache: dict = {}
-        self._kernel: Callable = rnea_kernel
+        self._link_schedule = link_schedule(par)
+        self._compiled: tuple[Callable, Callable, Callable] | None = None
         self.compiled = False
+        self.compile_seconds: float | None = None
+        self._compiled_dtypes: tuple[torch.dtype, ...] = ()
+        self._compiled_walk = "link"
         self._anchor_ids: torch.Tensor | None = None
         self._anchor_off: torch.Tensor | None = None
         if tuple(par) == MANO_PARENTS:
@@ -443,36 +295,122 @@ class HandDynamics:
         """Sum of link masses [kg]."""
         return float(self.link_mass.sum())
 
-    def enable_compile(self, **compile_kwargs) -> bool:
-        """Use a `torch.compile`d kernel; returns False (and keeps eager) when compilation fails."""
+    def _link_params(self, dtype: torch.dtype, device) -> tuple:
+        """The 13 kernel parameters (16, 1) in link-id order (the rows of `link_schedule`)."""
+        key = ("link", dtype, str(device))
+        if key not in self._param_cache:
+            p, _, _, io = self._params(dtype, device)
+            self._param_cache[key] = tuple(x.index_select(0, io).contiguous() for x in p)
+        return self._param_cache[key]
+
+    def enable_compile(self, dtypes: Sequence[torch.dtype] = (torch.float32,), walk: str = "link",
+                       **compile_kwargs) -> bool:
+        """Use `torch.compile`d kernels for CPU tensors of `dtypes`: forward and adjoint, and the layout transposes
+        around them. `walk` "link" (one group per link: inductor fuses each kernel into one vectorised loop over
+        frames, dynamic frame count) or "depth" (the eager walk: smaller graphs, several loops with intermediate
+        buffers; for quick tests). Compiles and warms them up now, so that no call compiles later; other dtypes and
+        devices stay eager. Cold compile time, float32: 390-470 s measured on 2 loaded cores (the adjoint kernel is
+        most of it; 20-50 s with inductor's on-disk cache warm); `compile_seconds` holds the time taken
+        here. Returns False (and keeps eager) when compilation fails. `compile_kwargs` go to `torch.compile`
+        (with inductor, `options` defaults to an unbounded `max_fusion_size`, so that no kernel is split into
+        loops with intermediate buffers)."""
+        if walk not in ("link", "depth"):
+            raise ValidationError(f"walk: got {walk!r}, expected 'link' or 'depth'")
+        kw = dict(compile_kwargs)
+        if kw.get("backend", "inductor") == "inductor" and "mode" not in kw:
+            kw.setdefault("options", {"max_fusion_size": 1_000_000})
+        t0 = time.perf_counter()
         try:
-            compiled = torch.compile(rnea_kernel, dynamic=True, **compile_kwargs)
-            q = torch.zeros(4, NQ)
-            p, g, o, io = self._params(q.dtype, q.device)
-            compiled(self._levels, g, q, q, q, self.gravity.to(q.dtype), o, io, p)
+            fwd = torch.compile(rnea_forward, dynamic=True, **kw)
+            vjp = torch.compile(rnea_vjp, dynamic=True, **kw)
+            transpose_c = torch.compile(transpose_copy, dynamic=False, **kw)
+            gen = torch.Generator().manual_seed(0)
+            # warm-up as the calls will be: grad mode off (the graphs are guarded on it), distinct inputs (no
+            # aliasing guard), frame count dynamic
+            with torch.no_grad():
+                for dtype in dtypes:
+                    q, qd, qdd, tb = (torch.randn(NQ, 32, generator=gen, dtype=dtype) for _ in range(4))
+                    sch, p, o, io = self._walk(walk, dtype, q.device)
+                    grav = self.gravity.to(dtype)
+                    fwd(sch, q, qd, qdd, grav, p, o, io)
+                    vjp(sch, q, qd, qdd, grav, p, tb, o, io)
+                    for x, dim in ((q.t().contiguous(), 0), (q, 1)):  # (N, Q) -> (Q, N) and back, Q static
+                        torch._dynamo.mark_dynamic(x, dim)
+                        transpose_c(x)
+
+            def transpose(x: torch.Tensor) -> torch.Tensor:
+                # the two warmed-up graphs only (no retrace for other strides, requires_grad or broadcast inputs,
+                # where eager is as fast)
+                return transpose_c(x.detach()) if x.is_contiguous() and 0 not in x.stride() else transpose_copy(x)
         except Exception as exc:  # noqa: BLE001 - any backend failure means: stay eager
             warnings.warn(f"torch.compile of the RNEA kernel failed ({type(exc).__name__}: {exc}); using eager")
-            self._kernel, self.compiled = rnea_kernel, False
+            self._compiled, self.compiled = None, False
             return False
-        self._kernel, self.compiled = compiled, True
+        self._compiled, self.compiled = (fwd, vjp, transpose), True
+        self._compiled_dtypes, self._compiled_walk = tuple(dtypes), walk
+        self.compile_seconds = time.perf_counter() - t0
         return True
+
+    def _walk(self, walk: str, dtype: torch.dtype, device) -> tuple:
+        """(schedule, params, order, inv_order) of the kernels for the per-link or per-depth walk."""
+        if walk == "link":
+            return self._link_schedule, self._link_params(dtype, device), None, None
+        p, g, o, io = self._params(dtype, device)
+        return depth_schedule(self._levels, g), p, o, io
+
+    def _fallback(self, exc: Exception) -> None:
+        warnings.warn(f"compiled RNEA kernel failed ({type(exc).__name__}: {exc}); falling back to eager")
+        self._compiled, self.compiled = None, False
+
+    def _kernels(self, dtype: torch.dtype, device, grav: torch.Tensor) -> tuple[Callable, Callable | None, Callable]:
+        """(forward, vjp, transpose): kernels over coordinate-major (Q, N) tensors and the layout change. The
+        compiled per-link kernels when enabled (each falling back to its eager twin on failure); else the eager
+        per-depth forward and vjp None: autograd differentiates the eager forward (on (L, N) tensors that beats
+        the eager hand-written adjoint, which re-runs the forward pass: fwd+bwd 1.9x against 1.7x an mj_inverse
+        loop, 1e4 frames, one run)."""
+        sch, p, o, io = self._walk("depth", dtype, device)
+
+        def fwd_eager(q, qd, qdd):
+            return rnea_forward(sch, q, qd, qdd, grav, p, o, io)
+
+        def vjp_eager(q, qd, qdd, tb):
+            return rnea_vjp(sch, q, qd, qdd, grav, p, tb, o, io)
+
+        if not self.compiled or dtype not in self._compiled_dtypes or torch.device(device).type != "cpu":
+            return fwd_eager, None, transpose_copy
+        fwd_c, vjp_c, transpose_c = self._compiled
+        csch, cp, co, cio = self._walk(self._compiled_walk, dtype, device)
+
+        def guarded(compiled: Callable, eager: Callable) -> Callable:
+            def run(*args):
+                if self.compiled:
+                    try:
+                        with torch.no_grad():  # pure kernels, never differentiated by autograd: as warmed up
+                            return compiled(*args)
+                    except Exception as exc:  # noqa: BLE001
+                        self._fallback(exc)
+                return eager(*args)
+            return run
+
+        fwd = guarded(lambda q, qd, qdd: fwd_c(csch, q.contiguous(), qd.contiguous(), qdd.contiguous(), grav, cp,
+                                               co, cio), fwd_eager)
+        vjp = guarded(lambda q, qd, qdd, tb: vjp_c(csch, q, qd, qdd, grav, cp, tb, co, cio), vjp_eager)
+        transpose = guarded(transpose_c, transpose_copy)
+        return fwd, vjp, transpose
 
     # ------------------------------------------------------------ dynamics
     def _run(self, q, qd, qdd, grav) -> torch.Tensor:
         for name, x in (("q", q), ("qd", qd), ("qdd", qdd)):
             check_shape(name, tuple(x.shape), (NQ,))
         lead = torch.broadcast_shapes(q.shape, qd.shape, qdd.shape)[:-1]
-        q, qd, qdd = (x.expand(*lead, NQ).reshape(-1, NQ) for x in (q, qd, qdd))
-        p, g, o, io = self._params(q.dtype, q.device)
-        kernel = self._kernel
-        try:
-            tau = kernel(self._levels, g, q, qd, qdd, grav.to(q.dtype).to(q.device), o, io, p)
-        except Exception as exc:  # noqa: BLE001
-            if kernel is rnea_kernel:
-                raise
-            warnings.warn(f"compiled RNEA kernel failed ({type(exc).__name__}: {exc}); falling back to eager")
-            self._kernel, self.compiled = rnea_kernel, False
-            tau = rnea_kernel(self._levels, g, q, qd, qdd, grav.to(q.dtype).to(q.device), o, io, p)
+        xs = tuple(x.expand(*lead, NQ).reshape(-1, NQ) for x in (q, qd, qdd))
+        fwd, vjp, transpose = self._kernels(q.dtype, q.device, grav.to(dtype=q.dtype, device=q.device))
+        if vjp is not None and torch.is_grad_enabled() and any(x.requires_grad for x in xs):
+            tau = RneaFunction.apply(fwd, vjp, transpose, *xs)
+        elif vjp is not None:
+            tau = fwd(*(transpose(x) for x in xs)).t()
+        else:
+            tau = fwd(*(x.t() for x in xs)).t()
         return tau.reshape(*lead, NQ)
 
     def inverse_dynamics(self, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor) -> torch.Tensor:
