@@ -41,7 +41,8 @@ when tensorboard is installed), `evaluations.csv` (the periodic evaluations: one
 environment steps so far, SR@10/5/3 and the episodes, `dhoi_bench.results.EVALUATION_COLUMNS`; read by
 `dhoi_bench.budget` for success against budget), `eval.mp4` with `--video`. The periodic evaluation runs at the end of
 the first rollout at or after each multiple of `eval_every` (51,200, 100,352, 151,552, 200,704 steps with the
-defaults).
+defaults), over 100 episodes (about 10 s each), so that a budget point of the success-against-budget table is as
+precise as the final score.
 `--resume` rebuilds the model from the run's settings and reads only the checkpoint's JSON counters and weights
 (`load_checkpoint`): nothing in a checkpoint is unpickled, so a tampered one cannot run code.
 """
@@ -97,7 +98,7 @@ class PpoSettings:
     net_arch: tuple[int, ...] = (256, 128)
     log_std_init: float = -1.6
     eval_every: int = 50_000
-    eval_episodes: int = 10
+    eval_episodes: int = 100
     checkpoint_every: int = 25_000
     torch_threads: int = 1
 
