@@ -137,8 +137,10 @@ class TrainConfig:
     log_every: int = _help("CSV/TensorBoard log every this many steps", default=10)
     resume: bool = _help("resume from OUT/checkpoint.pt when it exists", default=True)
     progress: bool = _help("show a progress bar", default=True)
-    lambda_dyn: float = _help("weight lambda_d of L_dyn (L_dyn is ~1e4 on jittery estimates, see README)", default=1e-4)
-    lambda_act: float = _help("weight lambda_a of L_act", default=1e-3)
+    lambda_dyn: float = _help("weight lambda_d of L_dyn (on the built-in training estimates L_diff is 1.04, "
+                              "L_dyn 0.42, L_act 71: the defaults give each physics term ~0.4 of L_diff there)",
+                              default=1.0)
+    lambda_act: float = _help("weight lambda_a of L_act (see lambda_dyn)", default=5e-3)
     use_dyn: bool = _help("use the dynamics loss L_dyn (loss ablation)", default=True)
     use_act: bool = _help("use the actuation loss L_act (loss ablation)", default=True)
     prior: Literal["student_t", "student_t_fixed_nu", "gaussian", "laplace", "cauchy"] = _help(
@@ -146,6 +148,8 @@ class TrainConfig:
     prior_nu: float = _help("nu of the student_t_fixed_nu prior", default=4.0)
     geometric: bool = _help("geometric encoding in mesh space (module ablation)", default=True)
     grounding: bool = _help("visual grounding (module ablation; needs features)", default=True)
+    grounding_tokens: Literal["anchor", "mean"] = _help(
+        "grounding features: one token per anchor, or their mean over the anchors (ablation)", default="anchor")
     interaction: bool = _help("hand-object interaction attention (module ablation)", default=True)
     smooth_window: int = _help("Savitzky-Golay output filter of the network [frames, odd; 0 = off]; see "
                                "core/model/network.py", default=11)
@@ -154,6 +158,8 @@ class TrainConfig:
     heads: int = _help("attention heads", default=4)
     diffusion_steps: int = _help("diffusion steps N", default=4)
     kappa: float = _help("diffusion noise magnitude kappa (state units, see core/model/diffusion.py)", default=0.25)
+    step_sampling: Literal["eta", "uniform"] = _help(
+        "training diffusion steps drawn in proportion to eta_n (the noisy steps) or uniformly", default="eta")
 
     def __post_init__(self) -> None:
         for name in ("window", "stride", "batch_size", "steps", "ckpt_every", "log_every", "width", "layers",

@@ -124,3 +124,21 @@ def test_posterior_matches_formula():
     mean, std = d.posterior(x_n, x0, 1)
     torch.testing.assert_close(mean, x0)
     assert float(std.abs().max()) == 0.0
+
+
+def test_training_steps_are_drawn_in_proportion_to_eta():
+    """Default schedule (N = 4): eta = 0.0016, 0.16, 0.47, 0.98 (formula of the module docstring), so n = N gets
+    61 % of the draws; the empirical frequencies of 200k draws match within 0.005; "uniform" gives 1 / N each."""
+    d = Diffusion(DiffusionConfig())
+    s1, sN = 0.04, 0.99
+    b = (sN / s1) ** (1 / 3)
+    eta = torch.tensor([(s1 * b ** (((n - 1) / 3) ** 0.3 * 3)) ** 2 for n in range(1, 5)], dtype=torch.float64)
+    torch.testing.assert_close(d.step_probabilities("eta"), eta / eta.sum())
+    assert 0.60 < float(d.step_probabilities()[-1]) < 0.62
+    for mode, expected in (("eta", eta / eta.sum()), ("uniform", torch.full((4,), 0.25, dtype=torch.float64))):
+        n = d.draw_steps(200_000, torch.Generator().manual_seed(0), mode)
+        assert int(n.min()) >= 1 and int(n.max()) <= 4
+        freq = torch.bincount(n - 1, minlength=4).double() / len(n)
+        assert (freq - expected).abs().max() < 5e-3, (mode, freq)
+    with pytest.raises(ValidationError, match="step sampling"):
+        d.step_probabilities("linear")

@@ -71,7 +71,8 @@ def test_output_filter_smooths_the_residual_sum():
         ModelConfig(smooth_window=4)
 
 
-@pytest.mark.parametrize("switch", [{}, {"geometric": False}, {"grounding": False}, {"interaction": False},
+@pytest.mark.parametrize("switch", [{}, {"grounding_tokens": "mean"}, {"geometric": False}, {"grounding": False},
+                                    {"interaction": False},
                                     {"geometric": False, "grounding": False, "interaction": False}])
 def test_ablation_switches_run_and_train(switch):
     torch.manual_seed(0)
@@ -85,9 +86,10 @@ def test_ablation_switches_run_and_train(switch):
     grads = {name: p.grad for name, p in net.named_parameters()}
     assert grads["hand_enc.0.weight"] is not None and grads["hand_enc.0.weight"].abs().sum() > 0
     if switch.get("grounding", True):
-        assert grads["phi_h.1.weight"].abs().sum() > 0  # features reach the hand tokens
+        key = "phi_h.1.weight" if switch.get("grounding_tokens") == "mean" else "token_h.1.weight"
+        assert grads[key].abs().sum() > 0  # features reach the hand tokens
     else:
-        assert not any(k.startswith("phi_") for k in grads)
+        assert not any(k.startswith(("phi_", "token_")) for k in grads)
     if not switch.get("interaction", True):
         assert not any(k.startswith("interaction") for k in grads)
     # without features grounding is skipped and the network still runs
@@ -112,19 +114,48 @@ def test_sparse_mano_matches_mano_layer():
         torch.testing.assert_close(j, ref.joints, atol=1e-6, rtol=0)
 
 
+def _u_map_and_anchors():
+    """A 100 x 80 image whose feature map is the pixel's u coordinate (sampling at a pixel centre returns u), and
+    4 anchors: two visible (u = 60, 50), one behind the camera, one outside the image."""
+    K = torch.tensor([[[100.0, 0, 50], [0, 100, 40], [0, 0, 1]]])
+    W, H = 100, 80
+    feats = torch.arange(W, dtype=torch.float32).expand(H, W).expand(1, 1, 1, H, W)
+    anchors = torch.tensor([[[[0.1, 0.2, 1.0], [0.0, 0.0, 2.0], [0.0, 0.0, -1.0], [10.0, 0.0, 1.0]]]])
+    return feats, anchors, K, torch.tensor([[W, H]])
+
+
 def test_projection_and_grounding_average_visible_anchors():
     K = torch.tensor([[[100.0, 0, 50], [0, 100, 40], [0, 0, 1]]])
     p = torch.tensor([[[[0.1, 0.2, 1.0], [0.0, 0.0, 2.0]]]])
     uv, depth = project_points(p, K)
     torch.testing.assert_close(uv, torch.tensor([[[[60.0, 60.0], [50.0, 40.0]]]]))
-    net = RefinementNet(ModelConfig(**SMALL))
-    # feature map = the pixel's u coordinate at full resolution: sampling at a pixel centre returns u
-    W, H = 100, 80
-    u = torch.arange(W, dtype=torch.float32).expand(H, W)
-    feats = u.expand(1, 1, 1, H, W)
-    anchors = torch.tensor([[[[0.1, 0.2, 1.0], [0.0, 0.0, 2.0], [0.0, 0.0, -1.0], [10.0, 0.0, 1.0]]]])
-    zeta = net._ground(feats, anchors, K, torch.tensor([[W, H]]))
+    feats, anchors, K, size = _u_map_and_anchors()
+    sampled, vis = RefinementNet._sample(feats, anchors, K, size)
+    assert vis.tolist() == [[[True, True, False, False]]]
+    torch.testing.assert_close(sampled[vis], torch.tensor([[60.0], [50.0]]))
+    net = RefinementNet(ModelConfig(**{**SMALL, "feature_dim": 1}, grounding_tokens="mean"))
+    net.phi_h = torch.nn.Identity()  # read the pooled features themselves
+    zeta = net._ground(feats, anchors, K, size, "h")
     torch.testing.assert_close(zeta, torch.tensor([[[55.0]]]))  # mean of 60 and 50; behind / outside ignored
+
+
+def test_anchor_tokens_keep_each_anchor_apart():
+    """Per-anchor grounding: swapping the features of two visible anchors changes the token (the pooled mean
+    cannot tell), and an invisible anchor contributes only its zero flag."""
+    torch.manual_seed(0)
+    net = RefinementNet(ModelConfig(**{**SMALL, "feature_dim": 2, "num_keypoints": 4}))
+    feats, anchors, K, size = _u_map_and_anchors()
+    feats = torch.cat([feats, feats.flip(-1)], dim=2)  # 2 channels: u and W - 1 - u
+    sampled, vis = RefinementNet._sample(feats, anchors, K, size)
+    swapped = anchors[:, :, [1, 0, 2, 3]]
+    a = net._ground(feats, anchors, K, size, "o")
+    b = net._ground(feats, swapped, K, size, "o")
+    assert a.shape == (1, 1, SMALL["width"]) and not torch.allclose(a, b)
+    moved = anchors.clone()
+    moved[..., 2, 2] = -3.0  # still behind the camera: the output must not change
+    torch.testing.assert_close(net._ground(feats, moved, K, size, "o"), a)
+    with pytest.raises(Exception, match="grounding_tokens"):
+        ModelConfig(grounding_tokens="max")
 
 
 def test_parameter_count_of_default_model():

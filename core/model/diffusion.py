@@ -17,6 +17,12 @@ in Euler space, and above the framewise estimators' typical per-joint error; on 
 2.5 cm, above the typical hand/object translation error of a monocular estimator. min_noise = 0.04 gives
 sqrt(eta_1) = 0.04, i.e. step 1 is 0.16% of the residual plus ~0.6 degree / 0.4 mm of noise.
 
+Training steps (`Diffusion.draw_steps`): n is drawn with probability proportional to eta_n ("eta", the
+default) rather than uniformly ("uniform"). With N = 4 the schedule gives eta = 0.0016, 0.16, 0.47, 0.98: z_1..z_3
+are 53-100 % ground truth, so a uniform draw spends three quarters of training on steps where copying z_n is
+nearly right (measured before: L_diff 0.08 at n = 1..3 against 0.30 at n = 4). Drawing n ~ eta_n puts 61 % of the
+draws at n = N, the step inference starts from, and weights each step by how much of the residual it must undo.
+
 Samplers (both start from x_N = y + kappa sqrt(eta_N) s eps and return the last x0 prediction):
 - "posterior" (ResShift): x_{n-1} ~ N((eta_{n-1}/eta_n) x_n + (alpha_n/eta_n) x0_hat, kappa^2 (eta_{n-1}/eta_n)
   alpha_n s^2), alpha_n = eta_n - eta_{n-1}, eta_0 = 0.
@@ -34,9 +40,10 @@ import torch
 from dhoi_bench.core.errors import ShapeError, ValidationError
 from dhoi_bench.core.state import STATE_DIM, state_scale
 
-__all__ = ["DiffusionConfig", "Diffusion", "Denoiser", "Sampler"]
+__all__ = ["DiffusionConfig", "Diffusion", "Denoiser", "Sampler", "StepSampling"]
 
 Sampler = Literal["posterior", "renoise"]
+StepSampling = Literal["eta", "uniform"]
 # x0 predictor: (z_n (B, T, D), y (B, T, D), n (B,) long in 1..N) -> x0_hat (B, T, D)
 Denoiser = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -91,6 +98,22 @@ class Diffusion:
         self.sqrt_eta = torch.cat([torch.zeros(1, dtype=torch.float64), sqrt_eta])  # (N + 1,)
         self.eta = self.sqrt_eta ** 2
         self.scale = state_scale(cfg.trans_scale, dtype=torch.float64)  # (D,)
+
+    def step_probabilities(self, mode: StepSampling = "eta") -> torch.Tensor:
+        """(N,) float64 probabilities of drawing n = 1..N in training (module docstring)."""
+        if mode == "uniform":
+            return torch.full((self.N,), 1.0 / self.N, dtype=torch.float64)
+        if mode == "eta":
+            return self.eta[1:] / self.eta[1:].sum()
+        raise ValidationError(f"step sampling: got {mode!r}, expected 'eta' or 'uniform'")
+
+    def draw_steps(self, batch: int, generator: torch.Generator | None = None, mode: StepSampling = "eta"
+                   ) -> torch.Tensor:
+        """(batch,) long training steps in 1..N drawn from `step_probabilities(mode)` on the generator's device."""
+        probs = self.step_probabilities(mode)
+        if generator is not None:
+            probs = probs.to(generator.device)
+        return torch.multinomial(probs, batch, replacement=True, generator=generator) + 1
 
     def _coef(self, table: torch.Tensor, n: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
         n = torch.as_tensor(n, device=like.device).long().reshape(-1)

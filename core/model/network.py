@@ -15,10 +15,15 @@ Pipeline (each stage can be switched off in `ModelConfig` for the module ablatio
    embedding and a sinusoidal temporal encoding are added, and `layers` temporal self-attention layers run per
    stream -> h_geo, o_geo (B, T, W).
 2. Visual grounding (`grounding`, Eq. proj_fusion): anchors from y (21 MANO joints; posed object keypoints) are
-   projected through K, the per-frame feature map F_t (B, T, C, h, w) (covering the whole W x H image) is sampled
-   bilinearly at them and averaged over the visible anchors (in front of the camera and inside the image; a
-   frame with none gets zeros); h_vis = h_geo + phi_h(zeta_h), o_vis = o_geo + phi_o(zeta_o). Skipped when no
-   features are given.
+   projected through K and the per-frame feature map F_t (B, T, C, h, w) (covering the whole W x H image) is
+   sampled bilinearly at each of them. An anchor counts as visible when it is in front of the camera and inside
+   the image. `grounding_tokens` = "anchor" (default): one token per anchor, LayerNorm then a shared linear map
+   C -> `anchor_dim`, zeroed when not visible, followed by the visibility flag; the A tokens of a frame are
+   concatenated in anchor order and mapped to W (phi), so the network knows which feature came from which
+   anchor (a localising encoder's features at a projected anchor say where the true keypoint lies relative to
+   it). "mean" (the paper's pooled form, kept as an ablation): the features averaged over the visible anchors (a
+   frame with none gets zeros), then LayerNorm + linear C -> W. h_vis = h_geo + phi_h(...), o_vis = o_geo +
+   phi_o(...). Skipped when no features are given.
 3. Interaction modelling (`interaction`): the 2T tokens [h_vis; o_vis] plus a learned stream embedding and the
    temporal encoding go through `layers` self-attention layers and are split back into T hand and T object tokens.
 4. Heads: MLPs g_h (W -> 99) and g_o (W -> 9) regress residuals; x0_hat = y + [g_h, g_o]. The last linear layer of
@@ -67,9 +72,15 @@ class ModelConfig:
     point_scale: float = 5.0
     offset_scale: float = 10.0
     smooth_window: int = 0
+    grounding_tokens: str = "anchor"
+    anchor_dim: int = 16
 
     def __post_init__(self) -> None:
-        for name in ("width", "layers", "heads", "ff_mult", "hand_verts", "num_keypoints", "feature_dim"):
+        if self.grounding_tokens not in ("anchor", "mean"):
+            raise ValidationError(f"ModelConfig.grounding_tokens: got {self.grounding_tokens!r}, expected 'anchor' "
+                                  "(one token per anchor) or 'mean' (features averaged over the anchors)")
+        for name in ("width", "layers", "heads", "ff_mult", "hand_verts", "num_keypoints", "feature_dim",
+                     "anchor_dim"):
             if getattr(self, name) < 1:
                 raise ValidationError(f"ModelConfig.{name}: got {getattr(self, name)}, expected >= 1")
         if self.width % self.heads:
@@ -229,9 +240,15 @@ class RefinementNet(nn.Module):
         self.step_mlp = nn.Sequential(nn.Linear(W, W), nn.GELU(), nn.Linear(W, W))
         self.hand_temporal = _encoder(cfg)
         self.obj_temporal = _encoder(cfg)
-        if cfg.grounding:
+        if cfg.grounding and cfg.grounding_tokens == "mean":
             self.phi_h = nn.Sequential(nn.LayerNorm(cfg.feature_dim), nn.Linear(cfg.feature_dim, W))
             self.phi_o = nn.Sequential(nn.LayerNorm(cfg.feature_dim), nn.Linear(cfg.feature_dim, W))
+        elif cfg.grounding:
+            C, d = cfg.feature_dim, cfg.anchor_dim
+            self.token_h = nn.Sequential(nn.LayerNorm(C), nn.Linear(C, d))
+            self.token_o = nn.Sequential(nn.LayerNorm(C), nn.Linear(C, d))
+            self.phi_h = nn.Linear(21 * (d + 1), W)
+            self.phi_o = nn.Linear(Kp * (d + 1), W)
         if cfg.interaction:
             self.stream_emb = nn.Parameter(torch.zeros(2, W))
             nn.init.normal_(self.stream_emb, std=0.02)
@@ -276,9 +293,11 @@ class RefinementNet(nn.Module):
         return torch.cat([joints, verts], dim=-2), joints  # (B, T, P, 3) with the wrist first
 
     # ------------------------------------------------------------------------------------------- grounding
-    def _ground(self, feats: torch.Tensor, anchors: torch.Tensor, K: torch.Tensor, size: torch.Tensor
-                ) -> torch.Tensor:
-        """Eq. proj_fusion. feats (B, T, C, h, w), anchors (B, T, A, 3), K (B, 3, 3), size (B, 2) -> (B, T, C)."""
+    @staticmethod
+    def _sample(feats: torch.Tensor, anchors: torch.Tensor, K: torch.Tensor, size: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """feats (B, T, C, h, w), anchors (B, T, A, 3), K (B, 3, 3), size (B, 2) -> (features at the projected
+        anchors (B, T, A, C), visible (B, T, A) bool)."""
         B, T, C, h, w = feats.shape
         uv, depth = project_points(anchors, K)
         wh = size.to(uv.dtype)[:, None, None, :]
@@ -286,9 +305,18 @@ class RefinementNet(nn.Module):
         vis = (depth > 1e-3) & (grid.abs() <= 1.0).all(-1)  # (B, T, A)
         sampled = nn.functional.grid_sample(feats.reshape(B * T, C, h, w), grid.reshape(B * T, 1, -1, 2).to(feats.dtype),
                                             mode="bilinear", padding_mode="zeros", align_corners=False)
-        sampled = sampled.reshape(B, T, C, -1)  # (B, T, C, A)
-        m = vis.to(sampled.dtype)[:, :, None, :]
-        return (sampled * m).sum(-1) / m.sum(-1).clamp(min=1.0)
+        return sampled.reshape(B, T, C, -1).transpose(-1, -2), vis
+
+    def _ground(self, feats: torch.Tensor, anchors: torch.Tensor, K: torch.Tensor, size: torch.Tensor,
+                stream: str) -> torch.Tensor:
+        """Eq. proj_fusion for stream "h" or "o" -> (B, T, W) (module docstring, stage 2)."""
+        sampled, vis = self._sample(feats, anchors, K, size)
+        m = vis.to(sampled.dtype)[..., None]  # (B, T, A, 1)
+        phi = self.phi_h if stream == "h" else self.phi_o
+        if self.cfg.grounding_tokens == "mean":
+            return phi((sampled * m).sum(-2) / m.sum(-2).clamp(min=1.0))
+        tokens = (self.token_h if stream == "h" else self.token_o)(sampled) * m  # (B, T, A, anchor_dim)
+        return phi(torch.cat([tokens, m], dim=-1).flatten(-2))
 
     # ------------------------------------------------------------------------------------------- forward
     def forward(self, z: torch.Tensor, y: torch.Tensor, n: torch.Tensor, cond: RefineCond) -> torch.Tensor:
@@ -325,8 +353,8 @@ class RefinementNet(nn.Module):
             f = cond.features
             if f.ndim != 5 or f.shape[:2] != (B, T) or f.shape[2] != cfg.feature_dim:
                 raise ShapeError(f"cond.features: got {tuple(f.shape)}, expected ({B}, {T}, {cfg.feature_dim}, h, w)")
-            h = h + self.phi_h(self._ground(f, joints[B:], cond.K, cond.image_size).to(h.dtype))
-            o = o + self.phi_o(self._ground(f, kps[B:], cond.K, cond.image_size).to(h.dtype))
+            h = h + self._ground(f.to(h.dtype), joints[B:], cond.K, cond.image_size, "h")
+            o = o + self._ground(f.to(h.dtype), kps[B:], cond.K, cond.image_size, "o")
         if cfg.interaction:
             tokens = torch.cat([h + self.stream_emb[0] + pos, o + self.stream_emb[1] + pos], dim=1)  # (B, 2T, W)
             tokens = self.interaction(tokens)

@@ -199,10 +199,11 @@ def make_physics_fn(contexts: Sequence[Any], stats: Any, use_dyn: bool = True, u
 
 # ------------------------------------------------------------------------------------------------ configs
 def model_config_from(cfg: Any, feature_dim: int | None = None) -> ModelConfig:
-    """ModelConfig from a TrainConfig (fields geometric, grounding, interaction, width, layers, heads,
-    smooth_window); `feature_dim` = C of the training features (None: no features, ModelConfig's default)."""
+    """ModelConfig from a TrainConfig (fields geometric, grounding, grounding_tokens, interaction, width, layers,
+    heads, smooth_window); `feature_dim` = C of the training features (None: no features, ModelConfig's default)."""
     extra = {} if feature_dim is None else {"feature_dim": feature_dim}
     return ModelConfig(geometric=cfg.geometric, grounding=cfg.grounding, interaction=cfg.interaction,
+                       grounding_tokens=cfg.grounding_tokens,
                        width=cfg.width, layers=cfg.layers, heads=cfg.heads,
                        smooth_window=cfg.smooth_window, **extra)
 
@@ -317,7 +318,8 @@ def load_checkpoint(path: str | Path, map_location="cpu") -> dict:
 def load_model(path: str | Path, device: str = "cpu") -> tuple[RefinementNet, Diffusion]:
     """(model in eval mode, its Diffusion) from a checkpoint written by `train`."""
     ck = load_checkpoint(path)
-    model = RefinementNet(ModelConfig(**ck["model_config"]))
+    # checkpoints from before per-anchor grounding tokens pooled the features over the anchors
+    model = RefinementNet(ModelConfig(**{"grounding_tokens": "mean", **ck["model_config"]}))
     model.load_state_dict(ck["model"])
     return model.to(device).eval(), Diffusion(DiffusionConfig(**ck["diffusion_config"]))
 
@@ -432,7 +434,7 @@ def train(cfg: Any, dataset: WindowDataset, physics: PhysicsFn | None = None, st
             batch = {key: v.to(dev) for key, v in batch.items()}
             g = _step_generator(cfg.seed, step, rank)
             B = batch["x0"].shape[0]
-            n = torch.randint(1, diffusion.N + 1, (B,), generator=g).to(dev)
+            n = diffusion.draw_steps(B, g, cfg.step_sampling).to(dev)
             z = diffusion.q_sample(batch["x0"], batch["y"], n, generator=g)
             x_pred = net(z, batch["y"], n, batch_cond(batch))
             terms = diffusion_loss(x_pred, batch["x0"], scale, batch["valid"])
