@@ -1,121 +1,422 @@
-"""Reconstruction tables on the built-in test split: main comparison, loss, module and distribution ablations.
+"""Reconstruction ablations on the built-in test split, with and without the output filter, over training seeds.
 
-    .venv/bin/python benchmarks/reconstruction_tables.py [--root data/synth] [--steps 500] [--out runs/tables]
+    .venv/bin/python benchmarks/reconstruction_tables.py                       # the committed tables
+    .venv/bin/python benchmarks/reconstruction_tables.py --runs full "w/o geometric" --seeds 0 --filters 11
 
-Main table: the input estimates, the Savitzky-Golay smoothing baseline and the shipped checkpoint
-(`core/assets/dynamichoi_default.pt`, trained by `scripts/train_default_model.py` with the `TrainConfig`
-schedule). Ablations: every run trains with one change against the full model on the shorter `--steps` schedule
-(the full model is retrained on that schedule too, so each ablation table compares like with like), then is
-scored like `dhoi-bench reconstruct`. All runs share one set of training estimates and one set of simulated
-`dexycb` test / val estimates (seed 0, written once to OUT/estimates). Finished runs (their metrics.json exists)
-are skipped, so the command resumes after an interruption. Writes `leaderboards/reconstruction_ablations_synth.md` and
-`.csv` with the commit, the schedules and the seed, and the distribution ablation's held-out NLL of each fitted
-prior on GT validation actuation.
+Tables (one per ablation and output filter setting, one row per variant):
+- module: full, w/o geometric, w/o grounding, mean grounding tokens, w/o interaction;
+- loss: L_diff, L_diff + L_dyn, L_diff + L_act, L_diff + L_dyn + L_act (= full);
+- distribution: Student-t with fitted nu (= full), fixed nu=5, Gaussian, Laplace, Cauchy; each row also gives
+  the held-out NLL of its prior family fitted on GT train actuation, on GT val actuation (no training).
+Every run trains the shipped recipe, the `TrainConfig` defaults (L_diff + L_dyn + L_act, Student-t prior with
+fitted nu, all modules), with visual grounding on the cached features (`--features`), for `--steps` steps, with
+one variant's change, for every seed of `--seeds` (`TrainConfig.seed`) and every output filter of `--filters`
+(`TrainConfig.smooth_window`: 11 = the Savitzky-Golay output filter, 0 = off). Each is scored like
+`dhoi-bench reconstruct` on one set of simulated `dexycb` val / test estimates (seed 0, written once to
+OUT/estimates). Identical configurations train once (full serves three rows): 12 configurations x 2 filters x
+3 seeds = 72 training runs by default, minutes per run on 2 cores. A "main" section scores the shipped
+checkpoint (`core/assets/dynamichoi_default.pt`, `scripts/train_default_model.py`'s recipe) once; its input
+estimates and Savitzky-Golay smoothing rows (no training seed) head every table.
+
+Cells: mean ± sample std (ddof 1) over the seeds whose run finished; n counts them ("2 of 3" when some are
+missing); one seed gives the value alone. The provenance line names the commit, the schedule, the seeds, the
+number of test clips and the missing runs.
+
+Runs: OUT/<variant>-sg<window>-seed<seed> (e.g. full-sg11-seed0, w_o_geometric-sg0-seed2) holds the training
+run, its TrainConfig (train_config.json) and its scores (rec/metrics.json). A run whose metrics.json exists is
+skipped, an interrupted one resumes from its checkpoint, and a run directory recorded with another configuration
+(e.g. other `--steps`) is refused rather than mixed in. `--runs` restricts training to some variants; the tables
+always show every variant, from the finished runs under OUT. `--max-clips` trains on fewer clips (smoke tests:
+the test split is always scored whole). Writes `--leaderboard`/reconstruction_ablations_synth.md and `.csv`.
 """
 from __future__ import annotations
 
 import argparse
 import csv
+import io
+import itertools
 import json
-from dataclasses import replace
+import re
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, Iterable, Mapping, Sequence
 
 from dhoi_bench.configs import ReconstructConfig, TrainConfig
-from dhoi_bench.rl import git_commit
+from dhoi_bench.core.errors import DhoiError, MissingFileError, ValidationError
+from dhoi_bench.core.files import atomic_write_bytes
+from dhoi_bench.stats import CellStats, cell_stats
 
-COLUMNS = ("mpjpe_mm", "pa_mpjpe_mm", "auc", "accel_mm_f2", "adds_auc10", "add_auc10", "deg5cm5_pct",
-           "obj_accel_mm_f2")
-# name -> (table, TrainConfig changes against the ablation base, schedule: "full" or "short").
-# The ablation base is the shipped recipe without visual grounding (no feature cache: grounding costs ~2.5x per
-# step); the module ablation keeps its full schedule: those runs are cheap. Every run with a physics term costs
-# ~15x more per step (the dynamics per window), so the loss and distribution ablations use the short schedule,
-# and each compares against its own L_diff / full-loss run.
-PHYS = dict(use_dyn=True, use_act=True)
-RUNS = {
-    "w/o grounding": ("module", dict(), "full"),
-    "w/o geometric": ("module", dict(geometric=False), "full"),
-    "w/o interaction": ("module", dict(interaction=False), "full"),
-    "w/o output filter": ("module", dict(smooth_window=0), "full"),
-    "L_diff": ("loss", dict(use_dyn=False, use_act=False), "short"),
-    "L_diff + L_act": ("loss", dict(use_dyn=False, use_act=True), "short"),
-    "L_diff + L_dyn": ("loss", dict(use_dyn=True, use_act=False), "short"),
-    "L_diff + L_dyn + L_act": ("loss", PHYS, "short"),
-    "Gaussian": ("distribution", dict(PHYS, prior="gaussian"), "short"),
-    "Laplace": ("distribution", dict(PHYS, prior="laplace"), "short"),
-    "Cauchy": ("distribution", dict(PHYS, prior="cauchy"), "short"),
-    "fixed nu=10": ("distribution", dict(PHYS, prior="student_t_fixed_nu", prior_nu=10.0), "short"),
-    "fixed nu=5": ("distribution", dict(PHYS, prior="student_t_fixed_nu", prior_nu=5.0), "short"),
-    "fixed nu=2": ("distribution", dict(PHYS, prior="student_t_fixed_nu", prior_nu=2.0), "short"),
-}
-NLL_NAME = {"L_diff + L_dyn + L_act": "full"}  # the fitted-nu Student-t run of the distribution table
-# Module runs other than "w/o grounding" lack grounding too (the base has none): their labels say so.
-LABEL = {n: f"w/o grounding, {n}" for n, (t, _, _) in RUNS.items() if t == "module" and n != "w/o grounding"}
+if TYPE_CHECKING:
+    from dhoi_bench.core.physics.prior import PriorConfig
+
+TABLES = {"module": "Modules", "loss": "Loss terms", "distribution": "Actuation prior distribution"}
+# The issue's metrics first (MPJPE, PA-MPJPE, ACCEL, ADD-S AUC@0.1, hand-object offset), then the other columns.
+METRICS = ("mpjpe_mm", "pa_mpjpe_mm", "accel_mm_f2", "adds_auc10", "ho_offset_mm", "auc", "add_auc10",
+           "deg5cm5_pct", "obj_accel_mm_f2")
+MODEL_ROW = "DynamicHOI"  # the refined row of `reconstruct`'s metrics.json; its other rows are the baselines
+PAIR_FIELDS = ("root", "split", "estimator_profile", "max_clips", "estimate_seeds", "features", "seed")
+"""The TrainConfig fields `dhoi_bench.training.build_pairs` reads: runs equal in them share training pairs."""
+NAME = "reconstruction_ablations_synth"
 
 
-class _Shared:
-    """Training pairs (built once, on first use) and the test / val estimate source shared by every run."""
+@dataclass(frozen=True)
+class Variant:
+    """One ablation row: its table (a key of `TABLES`), its name and its TrainConfig changes against the full
+    model, as (field, value) pairs."""
 
-    def __init__(self, base: TrainConfig, root: Path, out: Path) -> None:
-        self.base, self.root, self.out = base, root, out
-        self._pairs = None
-
-    def pairs(self):
-        if self._pairs is None:
-            from dhoi_bench.training import build_pairs
-            self._pairs = build_pairs(self.base)
-        return self._pairs
-
-    def estimates(self) -> Path:
-        from dhoi_bench.core.data.dexycb import DexYCB
-        from dhoi_bench.core.inputs.estimators import write_estimates
-
-        path = self.out / "estimates"
-        if not (path / "source.json").is_file():
-            clips = [c for sub in ("val", "test") for c in DexYCB(self.root, split="s0", subset=sub)]
-            write_estimates(clips, "dexycb", path, seed=0)
-        return path
+    table: str
+    name: str
+    changes: tuple[tuple[str, Any], ...] = ()
 
 
-def _reconstruct(shared: _Shared, checkpoint: Path | None, run_dir: Path) -> dict:
+VARIANTS = (
+    Variant("module", "full"),
+    Variant("module", "w/o geometric", (("geometric", False),)),
+    Variant("module", "w/o grounding", (("grounding", False),)),
+    Variant("module", "mean grounding tokens", (("grounding_tokens", "mean"),)),
+    Variant("module", "w/o interaction", (("interaction", False),)),
+    Variant("loss", "L_diff", (("use_dyn", False), ("use_act", False))),
+    Variant("loss", "L_diff + L_dyn", (("use_act", False),)),
+    Variant("loss", "L_diff + L_act", (("use_dyn", False),)),
+    Variant("loss", "L_diff + L_dyn + L_act"),
+    Variant("distribution", "Student-t, fitted nu"),
+    Variant("distribution", "fixed nu=5", (("prior", "student_t_fixed_nu"), ("prior_nu", 5.0))),
+    Variant("distribution", "Gaussian", (("prior", "gaussian"),)),
+    Variant("distribution", "Laplace", (("prior", "laplace"),)),
+    Variant("distribution", "Cauchy", (("prior", "cauchy"),)),
+)
+VARIANT_NAMES = tuple(v.name for v in VARIANTS)
+
+
+def _opt(text: str, **kw):
+    return field(metadata={"help": text}, **kw)
+
+
+@dataclass(frozen=True)
+class TablesConfig:
+    """Options of this script (the command line is generated from these fields)."""
+
+    root: Path = _opt("dataset root, DexYCB layout", default=Path("data/synth"))
+    features: Path = _opt("visual feature cache of ROOT (`dhoi-bench data features`): every run grounds on it, and "
+                          "the shipped checkpoint reads it", default=Path("data/synth/features"))
+    steps: int = _opt("optimizer steps of every run", default=600)
+    seeds: tuple[int, ...] = _opt("training seeds of every variant", default=(0, 1, 2))
+    filters: tuple[int, ...] = _opt("output filter settings (TrainConfig.smooth_window: 11 = Savitzky-Golay "
+                                    "window 11, 0 = off)", default=(11, 0))
+    runs: tuple[str, ...] | None = _opt("train only these variants, each quoted (the tables show every finished "
+                                        "run): " + ", ".join(f'"{n}"' for n in VARIANT_NAMES), default=None)
+    max_clips: int | None = _opt("train on at most this many training clips (smoke tests; the test split is "
+                                 "always scored whole)", default=None)
+    out: Path = _opt("root of the run directories", default=Path("runs/tables"))
+    leaderboard: Path = _opt("directory of the written tables", default=Path("leaderboards"))
+
+    def __post_init__(self) -> None:
+        if self.steps <= 0:
+            raise ValidationError(f"--steps: got {self.steps}, expected a positive number of steps")
+        for name in ("seeds", "filters"):
+            values = getattr(self, name)
+            if not values or len(set(values)) != len(values):
+                raise ValidationError(f"--{name}: got {list(values)}, expected one or more distinct values")
+        if any(s < 0 for s in self.seeds):
+            raise ValidationError(f"--seeds: got {list(self.seeds)}, expected seeds >= 0")
+        bad = [w for w in self.filters if w < 0 or (w and w % 2 == 0)]
+        if bad:
+            raise ValidationError(f"--filters: got {bad[0]}, expected 0 (off) or an odd window > 0 [frames]")
+        unknown = [n for n in self.runs or () if n not in VARIANT_NAMES]
+        if unknown:
+            raise ValidationError(f"--runs: unknown variant {unknown[0]!r}; expected some of: "
+                                  + ", ".join(repr(n) for n in VARIANT_NAMES))
+        if self.max_clips is not None and self.max_clips <= 0:
+            raise ValidationError(f"--max-clips: got {self.max_clips}, expected a positive number of clips")
+
+
+def base_config(cfg: TablesConfig) -> TrainConfig:
+    """The full model: the `TrainConfig` defaults with grounding on `cfg.features` and `cfg.steps` steps."""
+    return TrainConfig(root=cfg.root, out=cfg.out, features=cfg.features, steps=cfg.steps, max_clips=cfg.max_clips,
+                       progress=False)
+
+
+# ------------------------------------------------------------------------------------------------- run grid
+@dataclass(frozen=True)
+class Run:
+    """One training run: its directory name, the variants it serves (identical configurations train once) and
+    its TrainConfig (`config.out` = its directory)."""
+
+    name: str
+    variants: tuple[str, ...]
+    config: TrainConfig
+
+
+def run_name(variant: str, smooth_window: int, seed: int) -> str:
+    """Directory name of (variant, output filter, seed): "w/o geometric", 11, 0 -> "w_o_geometric-sg11-seed0"."""
+    return f"{re.sub(r'[^a-z0-9]+', '_', variant.lower()).strip('_')}-sg{smooth_window}-seed{seed}"
+
+
+def run_grid(base: TrainConfig, variants: Sequence[Variant], filters: Sequence[int], seeds: Sequence[int],
+             out: Path) -> tuple[Run, ...]:
+    """Every (variant, filter, seed) run, ordered by seed, then filter, then variant (one seed's training pairs
+    at a time). Variants with equal TrainConfigs share one run, named after the first of them."""
+    runs: dict[TrainConfig, Run] = {}
+    for seed, window, v in itertools.product(seeds, filters, variants):
+        cfg = replace(base, seed=seed, smooth_window=window, **dict(v.changes))
+        if cfg in runs:
+            runs[cfg] = replace(runs[cfg], variants=runs[cfg].variants + (v.name,))
+        else:
+            name = run_name(v.name, window, seed)
+            runs[cfg] = Run(name, (v.name,), replace(cfg, out=out / name))
+    names = [r.name for r in runs.values()]
+    if len(set(names)) != len(names):
+        raise ValidationError(f"run_grid: variant names give equal run directories ({names}); rename a variant")
+    return tuple(runs.values())
+
+
+def select_runs(grid: Iterable[Run], names: Iterable[str] | None) -> tuple[Run, ...]:
+    """The runs serving any of the variants `names` (all runs when None)."""
+    if names is None:
+        return tuple(grid)
+    wanted = set(names)
+    return tuple(r for r in grid if wanted.intersection(r.variants))
+
+
+def plain_config(cfg: TrainConfig) -> dict[str, Any]:
+    """`cfg` as JSON values, without `out` (a run directory may move with its OUT)."""
+    return {k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items() if k != "out"}
+
+
+def check_run_config(run: Run) -> bool:
+    """Whether `run`'s directory records a TrainConfig (train_config.json); raises ValidationError when it
+    records another configuration than `run.config`."""
+    path = Path(run.config.out) / "train_config.json"
+    if not path.is_file():
+        return False
+    recorded, wanted = json.loads(path.read_text()), plain_config(run.config)
+    diff = [k for k in sorted(set(recorded) | set(wanted)) if recorded.get(k) != wanted.get(k)]
+    if diff:
+        k = diff[0]
+        raise ValidationError(f"{path}: trained with {k}={recorded.get(k)!r}, this grid asks {k}={wanted.get(k)!r}; "
+                              f"pass another --out or delete {path.parent}")
+    return True
+
+
+def _metrics_path(run: Run) -> Path:
+    return Path(run.config.out) / "rec" / "metrics.json"
+
+
+def load_results(grid: Iterable[Run]) -> dict[str, dict]:
+    """{run name: its metrics.json} of the finished runs of `grid` (each checked by `check_run_config`)."""
+    results = {}
+    for run in grid:
+        if _metrics_path(run).is_file():
+            if not check_run_config(run):
+                raise MissingFileError(f"{run.config.out}: scored but has no train_config.json; delete it to rerun")
+            results[run.name] = json.loads(_metrics_path(run).read_text())
+    return results
+
+
+# ---------------------------------------------------------------------------------------------- aggregation
+@dataclass(frozen=True)
+class Row:
+    """One table row: its label and one cell per `METRICS` key (None: no value). `finished` / `planned` count
+    the seeds of a trained variant (None for a row without training seed); `nll` the held-out NLL of its prior."""
+
+    label: str
+    cells: tuple[CellStats | None, ...]
+    finished: int | None = None
+    planned: int | None = None
+    nll: float | None = None
+
+
+def _cell(values: Sequence[float | None]) -> CellStats | None:
+    """Mean, sample std and count of the non-null values (a metric with no frame to average is null)."""
+    present = [v for v in values if v is not None]
+    return cell_stats(present) if present else None
+
+
+def single_row(label: str, metrics: Mapping[str, float | None]) -> Row:
+    """A row of one measurement (a baseline, the shipped checkpoint): the values, no spread."""
+    return Row(label, tuple(None if metrics.get(k) is None else CellStats(float(metrics[k]), None, 1)
+                            for k in METRICS))
+
+
+def variant_row(variant: str, smooth_window: int, grid: Iterable[Run], results: Mapping[str, dict],
+                nll: float | None = None) -> Row:
+    """`variant`'s row at one output filter: each metric over the seeds whose run finished (in `results`)."""
+    runs = [r for r in grid if variant in r.variants and r.config.smooth_window == smooth_window]
+    done = [results[r.name]["rows"][MODEL_ROW] for r in runs if r.name in results]
+    return Row(variant, tuple(_cell([m.get(k) for m in done]) for k in METRICS), len(done), len(runs), nll)
+
+
+def baseline_rows(metrics: Mapping[str, Any]) -> list[Row]:
+    """The rows of a metrics.json other than the model's: input estimates and smoothing (no training seed)."""
+    return [single_row(name, m) for name, m in metrics["rows"].items() if name != MODEL_ROW]
+
+
+def missing_runs(grid: Iterable[Run], results: Mapping[str, dict]) -> list[str]:
+    """Names of the runs of `grid` that have not finished."""
+    return [r.name for r in grid if r.name not in results]
+
+
+# ------------------------------------------------------------------------------------------------ rendering
+@dataclass(frozen=True)
+class Section:
+    """One table: its title, its table key ("main" or a key of `TABLES`), its output filter (None: the shipped
+    checkpoint's own) and its rows."""
+
+    title: str
+    table: str
+    smooth_window: int | None
+    rows: tuple[Row, ...]
+
+
+def filter_label(smooth_window: int) -> str:
+    return f"output filter on (Savitzky-Golay, window {smooth_window})" if smooth_window else "output filter off"
+
+
+def format_cell(key: str, cell: CellStats | None, finished: int | None) -> str:
+    """ "11.84 ± 0.12"; one value: "11.84"; a cell over fewer seeds than its row: "11.84 (n=1)"; none: "-"."""
+    from dhoi_bench.core.eval.evaluate import format_metric
+
+    if cell is None:
+        return "-"
+    text = format_metric(key, cell.mean)
+    if cell.std is not None:
+        text += f" ± {format_metric(key, cell.std)}"
+    return text if finished is None or cell.n_seeds == finished else f"{text} (n={cell.n_seeds})"
+
+
+def format_n(row: Row) -> str:
+    """Seeds of a row: "3"; some missing: "2 of 3"; no training seed: "-"."""
+    if row.finished is None:
+        return "-"
+    return f"{row.finished}" if row.finished == row.planned else f"{row.finished} of {row.planned}"
+
+
+def render_markdown(sections: Sequence[Section], provenance: str, command: str, notes: Sequence[str] = ()) -> str:
+    """The leaderboard page: provenance, the command, one markdown table per section, notes."""
+    from dhoi_bench.core.eval.evaluate import METRIC_LABELS
+
+    lines = ["# Reconstruction ablations on the built-in data (DexYCB layout, s0 test split)", "", provenance, "",
+             f"`{command}` regenerates these tables.", ""]
+    for s in sections:
+        nll = s.table == "distribution"
+        head = ["method", *(METRIC_LABELS.get(k, k) for k in METRICS), "n"] + (["held-out NLL"] if nll else [])
+        lines += [f"## {s.title}", "", "| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 1)]
+        for r in s.rows:
+            cells = [r.label, *(format_cell(k, c, r.finished) for k, c in zip(METRICS, r.cells)), format_n(r)]
+            if nll:
+                cells.append("-" if r.nll is None else f"{r.nll:.3f}")
+            lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join([*lines, *notes, ""])
+
+
+def render_csv(sections: Sequence[Section], provenance: str) -> str:
+    """One line per row: table, output filter ("-" for the shipped one's), method, n, planned, mean and std of
+    each metric (empty when missing), held-out NLL, provenance."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["table", "smooth_window", "method", "n", "planned",
+                *(f"{k}_{s}" for k in METRICS for s in ("mean", "std")), "heldout_nll", "provenance"])
+    for s in sections:
+        for r in s.rows:
+            stats = [("" if v is None else f"{v:.4f}") for c in r.cells
+                     for v in ((None, None) if c is None else (c.mean, c.std))]
+            w.writerow([s.table, "-" if s.smooth_window is None else s.smooth_window, r.label,
+                        "" if r.finished is None else r.finished, "" if r.planned is None else r.planned, *stats,
+                        "" if r.nll is None else f"{r.nll:.4f}", provenance])
+    return buf.getvalue()
+
+
+def ablation_sections(grid: Sequence[Run], results: Mapping[str, dict], baselines: Sequence[Row],
+                      filters: Sequence[int], nll: Mapping[str, float]) -> list[Section]:
+    """One section per (table, output filter): the baseline rows, then each variant's `variant_row`."""
+    return [Section(f"{title}, {filter_label(w)}", table, w,
+                    (*baselines, *(variant_row(v.name, w, grid, results, nll.get(v.name))
+                                   for v in VARIANTS if v.table == table)))
+            for table, title in TABLES.items() for w in filters]
+
+
+def provenance(commit: str, cfg: TablesConfig, base: TrainConfig, clips: int, missing: Sequence[str],
+               total: int) -> str:
+    """The line that says what the tables were made from, and which runs they lack."""
+    state = (f"all {total} runs finished" if not missing else
+             f"PARTIAL: {len(missing)} of {total} runs missing ({', '.join(missing)})")
+    clip_note = "" if cfg.max_clips is None else f", at most {cfg.max_clips} training clips"
+    return (f"commit {commit[:7]}, built-in test split of {cfg.root} ({clips} clips), simulated `dexycb` estimates "
+            f"(seed 0) shared by every run; every run: the `TrainConfig` defaults (L_diff + L_dyn + L_act, Student-t "
+            f"prior with fitted nu, all modules, batch {base.batch_size}, window {base.window}) with visual grounding "
+            f"on {cfg.features}, {cfg.steps} steps{clip_note}, one change per row, training seeds "
+            f"{', '.join(map(str, cfg.seeds))}; cells: mean ± sample std over the finished seeds (n); {state}.")
+
+
+# ------------------------------------------------------------------------------------------- runs (I/O)
+def _estimates(root: Path, path: Path) -> Path:
+    """The simulated `dexycb` val and test estimates (seed 0) every run is scored on, written once to `path`."""
+    from dhoi_bench.core.data.dexycb import DexYCB
+    from dhoi_bench.core.inputs.estimators import write_estimates
+
+    if not (path / "source.json").is_file():
+        clips = [c for sub in ("val", "test") for c in DexYCB(root, split="s0", subset=sub)]
+        write_estimates(clips, "dexycb", path, seed=0)
+    return path
+
+
+def _score(cfg: TablesConfig, estimates: Path, checkpoint: Path | None, out: Path) -> dict:
+    """`reconstruct`'s metrics.json of `checkpoint` (None: the shipped one), computed unless `out` has it."""
     from dhoi_bench.reconstruct import reconstruct
 
-    metrics = run_dir / "rec" / "metrics.json"
-    if not metrics.is_file():
-        reconstruct(ReconstructConfig(root=shared.root, estimates=shared.estimates(), checkpoint=checkpoint,
-                                      out=run_dir / "rec"))
-    return json.loads(metrics.read_text())
+    if not (out / "metrics.json").is_file():
+        reconstruct(ReconstructConfig(root=cfg.root, estimates=estimates, checkpoint=checkpoint,
+                                      features=cfg.features, out=out))
+    return json.loads((out / "metrics.json").read_text())
 
 
-def _run(name: str, changes: dict, steps: int, shared: _Shared) -> dict:
-    from dhoi_bench.training import build_physics
-    from dhoi_bench.core.model.train import WindowDataset, train
+def _train_and_score(todo: Sequence[Run], cfg: TablesConfig, estimates: Path) -> None:
+    """Train and score every unfinished run of `todo`, building the training pairs once per `PAIR_FIELDS` group."""
+    from dhoi_bench.core.model.train import CKPT_NAME, WindowDataset, train
+    from dhoi_bench.training import build_pairs, build_physics
 
-    run_dir = shared.out / name.replace(" ", "_").replace("/", "").replace("=", "")
-    if not (run_dir / "rec" / "metrics.json").is_file():
-        cfg = replace(shared.base, out=run_dir, steps=steps, **changes)
-        pairs, clips = shared.pairs()
-        physics, pairs = build_physics(cfg, pairs, clips)
-        train(cfg, WindowDataset(pairs, cfg.window, cfg.stride), physics=physics)
-    return _reconstruct(shared, run_dir / "checkpoint.pt", run_dir)
+    pending = [r for r in todo if not _metrics_path(r).is_file()]
+    for _, group in itertools.groupby(pending, key=lambda r: tuple(getattr(r.config, f) for f in PAIR_FIELDS)):
+        group = list(group)
+        pairs, clips = build_pairs(group[0].config)
+        for run in group:
+            print(f"run {run.name} ({', '.join(run.variants)})", flush=True)
+            if not check_run_config(run):
+                text = json.dumps(plain_config(run.config), indent=2, sort_keys=True)
+                atomic_write_bytes(Path(run.config.out) / "train_config.json", lambda f: f.write(text.encode()))
+            physics, run_pairs = build_physics(run.config, pairs, clips)
+            train(run.config, WindowDataset(run_pairs, run.config.window, run.config.stride), physics=physics)
+            _score(cfg, estimates, Path(run.config.out) / CKPT_NAME, Path(run.config.out) / "rec")
 
 
-def _prior_nll(root: Path) -> dict[str, float]:
-    """Held-out NLL (mean over DoFs and val contact frames) of each prior fitted on GT train actuation."""
+def variant_priors(base: TrainConfig) -> dict[str, PriorConfig]:
+    """{variant: the actuation prior its training fits} of the distribution table."""
+    from dhoi_bench.core.physics.prior import PriorConfig
+
+    configs = {v.name: replace(base, **dict(v.changes)) for v in VARIANTS if v.table == "distribution"}
+    return {name: PriorConfig(c.prior, nu=c.prior_nu) for name, c in configs.items()}
+
+
+def prior_nll(root: Path, priors: Mapping[str, PriorConfig]) -> dict[str, float]:
+    """Held-out NLL (mean over DoFs and val contact frames) of each prior ({name: PriorConfig}) fitted on GT
+    actuation of every 4th train clip, on the GT actuation of the val clips (frames with >= 2 contacts)."""
     import torch
 
     from dhoi_bench.core.data.dexycb import DexYCB
     from dhoi_bench.core.hand.mano import ManoLayer, load_mano
-    from dhoi_bench.core.world.objects import get_spec
     from dhoi_bench.core.physics.physics_loss import clip_dynamics, make_context
-    from dhoi_bench.core.physics.prior import PriorConfig, fit_prior
+    from dhoi_bench.core.physics.prior import fit_prior
     from dhoi_bench.core.state import trajectory_to_state
+    from dhoi_bench.core.world.objects import get_spec
 
     layers = {s: ManoLayer(load_mano(None, s)) for s in ("right", "left")}
 
     def actuation(clips) -> torch.Tensor:
         out = []
         for c in clips:
-            ctx = make_context(layers[c.trajectory.side], c.trajectory, c.object_mesh(), get_spec(c.object_name).mass_kg)
+            ctx = make_context(layers[c.trajectory.side], c.trajectory, c.object_mesh(),
+                               get_spec(c.object_name).mass_kg)
             with torch.no_grad():
                 d = clip_dynamics(trajectory_to_state(c.trajectory, as_tensor=True, dtype=torch.float64), ctx)
             out.append(d["actuation"][d["gate"].sum(-1) >= 2])
@@ -123,67 +424,64 @@ def _prior_nll(root: Path) -> dict[str, float]:
 
     train_a = actuation(list(DexYCB(root, "s0", "train"))[::4]).numpy()
     val_a = actuation(list(DexYCB(root, "s0", "val")))
-    families = {"Gaussian": PriorConfig("gaussian"), "Laplace": PriorConfig("laplace"),
-                "Cauchy": PriorConfig("cauchy"), "fixed nu=10": PriorConfig("student_t_fixed_nu", nu=10.0),
-                "fixed nu=5": PriorConfig("student_t_fixed_nu", nu=5.0),
-                "fixed nu=2": PriorConfig("student_t_fixed_nu", nu=2.0), "full": PriorConfig("student_t")}
-    return {name: float(fit_prior(train_a, pc).nll(val_a).mean()) for name, pc in families.items()}
+    return {name: float(fit_prior(train_a, pc).nll(val_a).mean()) for name, pc in priors.items()}
 
 
-def main() -> None:
+def command_line(cfg: TablesConfig) -> str:
+    """The command that regenerates `cfg`'s tables: the script with the options that differ from the defaults,
+    less --runs (it only limits what one invocation trains)."""
+    default, parts = TablesConfig(), [".venv/bin/python benchmarks/reconstruction_tables.py"]
+    for f in fields(TablesConfig):
+        value = getattr(cfg, f.name)
+        if f.name != "runs" and value != getattr(default, f.name):
+            parts.append(f"--{f.name.replace('_', '-')} " + (" ".join(map(str, value)) if isinstance(value, tuple)
+                                                           else str(value)))
+    return " ".join(parts)
+
+
+def parse_args(argv: Sequence[str] | None = None) -> TablesConfig:
+    """The TablesConfig of a command line."""
+    from dhoi_bench.cliutil import add_dataclass_args, dataclass_from_args
+
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--root", type=Path, default=Path("data/synth"))
-    ap.add_argument("--steps", type=int, default=500, help="schedule of the ablation runs")
-    ap.add_argument("--out", type=Path, default=Path("runs/tables"))
-    ap.add_argument("--runs", nargs="*", default=list(RUNS))
-    ap.add_argument("--leaderboard", type=Path, default=Path("leaderboards"))
-    args = ap.parse_args()
-    # The shipped recipe (scripts/train_default_model.py: TrainConfig defaults with L_diff only) without
-    # grounding (no features).
-    base = TrainConfig(dataset=args.root, progress=False, use_dyn=False, use_act=False)
-    shared = _Shared(base, args.root, args.out)
-    shipped = _reconstruct(shared, None, args.out / "shipped")
-    steps = {"full": base.steps, "short": args.steps}
-    results = {name: _run(name, RUNS[name][1], steps[RUNS[name][2]], shared) for name in args.runs}
-    nll = _prior_nll(args.root)
-    rows = [("main", method, m, "") for method, m in shipped["rows"].items()]
-    rows.append(("module", "DynamicHOI (shipped, all modules)", shipped["rows"]["DynamicHOI"], ""))
-    for name in args.runs:
-        table, _, sched = RUNS[name]
-        m = results[name]["rows"]["DynamicHOI"]
-        label = f"DynamicHOI {LABEL.get(name, name)} ({steps[sched]} steps)"
-        if name in NLL_NAME:
-            rows.append(("distribution", f"DynamicHOI Student-t, fitted nu ({steps[sched]} steps)", m,
-                         f"{nll[NLL_NAME[name]]:.3f}"))
-        rows.append((table, label, m, f"{nll[name]:.3f}" if name in nll else ""))
-    prov = (f"commit {git_commit()[:7]}, built-in test split of {args.root} ({shipped['clips']} clips), simulated `dexycb` "
-            f"estimates (seed 0), training seed {base.seed}, batch {base.batch_size}, window {base.window}; main "
-            f"table: the shipped checkpoint ({base.steps} steps, L_diff only, visual grounding on the default "
-            f"encoder's cached features); every ablation run trains without grounding (`w/o grounding` is their "
-            f"common base); module ablation: {base.steps} steps; loss and distribution ablations: {args.steps} "
-            "steps each (physics terms cost ~15x per step).")
-    args.leaderboard.mkdir(parents=True, exist_ok=True)
-    lines = ["# Reconstruction on the built-in data (DexYCB layout, s0 test split)", "", prov, "",
-             "`.venv/bin/python benchmarks/reconstruction_tables.py` regenerates these tables.", ""]
-    for table in ("main", "loss", "module", "distribution"):
-        nll_col = table == "distribution"
-        lines += [f"## {table}", "", "| method | " + " | ".join(COLUMNS) + (" | held-out NLL |" if nll_col else " |"),
-                  "|---" * (len(COLUMNS) + 1 + nll_col) + "|"]
-        for t, label, m, n in rows:
-            if t == table:
-                cells = [f"{m[c]:.3f}" if c == "auc" else f"{m[c]:.2f}" for c in COLUMNS]
-                lines.append(f"| {label} | " + " | ".join(cells) + (f" | {n} |" if nll_col else " |"))
-        lines.append("")
-    if "inference_fps" in shipped:
-        lines += [f"Inference of the shipped model: {shipped['inference_fps']:.0f} refined frames/s on this machine "
-                  "(features excluded).", ""]
-    (args.leaderboard / "reconstruction_ablations_synth.md").write_text("\n".join(lines))
-    with open(args.leaderboard / "reconstruction_ablations_synth.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["table", "method", *COLUMNS, "heldout_nll", "provenance"])
-        for t, label, m, n in rows:
-            w.writerow([t, label, *[f"{m[c]:.4f}" for c in COLUMNS], n, prov])
-    print("\n".join(lines))
+    add_dataclass_args(ap, TablesConfig)
+    return dataclass_from_args(TablesConfig, ap.parse_args(argv))
+
+
+def run(cfg: TablesConfig) -> list[Path]:
+    """Score the shipped checkpoint, train and score the runs, write the tables; returns the written files."""
+    from dhoi_bench.rl import git_commit
+
+    if not cfg.features.is_dir():
+        raise MissingFileError(f"--features {cfg.features} not found; compute it with `dhoi-bench data features "
+                               f"--root {cfg.root}` or pass --features DIR")
+    base = base_config(cfg)
+    grid = run_grid(base, VARIANTS, cfg.filters, cfg.seeds, cfg.out)
+    estimates = _estimates(cfg.root, cfg.out / "estimates")
+    shipped = _score(cfg, estimates, None, cfg.out / "shipped")
+    _train_and_score(select_runs(grid, cfg.runs), cfg, estimates)
+    results = load_results(grid)
+    baselines = baseline_rows(shipped)
+    sections = [Section("Main: the shipped checkpoint", "main", None,
+                        (*baselines, single_row("DynamicHOI (shipped checkpoint)", shipped["rows"][MODEL_ROW])))]
+    sections += ablation_sections(grid, results, baselines, cfg.filters,
+                                  prior_nll(cfg.root, variant_priors(base)))
+    prov = provenance(git_commit(), cfg, base, shipped["clips"], missing_runs(grid, results), len(grid))
+    notes = ["The shipped checkpoint is trained by `scripts/train_default_model.py` (its own recipe and schedule); "
+             f"inference: {shipped['inference_fps']:.0f} refined frames/s on this machine (features excluded)."]
+    md = render_markdown(sections, prov, command_line(cfg), notes)
+    paths = [cfg.leaderboard / f"{NAME}.md", cfg.leaderboard / f"{NAME}.csv"]
+    for path, text in zip(paths, (md, render_csv(sections, prov))):
+        atomic_write_bytes(path, lambda f, text=text: f.write(text.encode()))
+    print(md)
+    return paths
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    try:
+        run(parse_args(argv))
+    except DhoiError as e:
+        raise SystemExit(f"reconstruction_tables: {e}") from None
 
 
 if __name__ == "__main__":

@@ -1,0 +1,216 @@
+"""The pure parts of `benchmarks/reconstruction_tables.py`: the run grid, the aggregation over seeds, the tables.
+
+No training and no scoring: metrics.json contents are fixtures. The benchmark is not a package; it is loaded
+from its path (the suite runs with --import-mode=importlib).
+"""
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from dhoi_bench.configs import TrainConfig
+from dhoi_bench.core.errors import ValidationError
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "reconstruction_tables.py"
+
+
+@pytest.fixture(scope="module")
+def rt():
+    spec = importlib.util.spec_from_file_location("_bench_reconstruction_tables", BENCH)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # dataclasses and get_type_hints resolve annotations through sys.modules
+    try:
+        spec.loader.exec_module(mod)
+        yield mod
+    finally:
+        del sys.modules[spec.name]
+
+
+@pytest.fixture
+def base(rt, tmp_path):
+    return rt.base_config(rt.TablesConfig(out=tmp_path, steps=600))
+
+
+def _metrics(value: float, **rows) -> dict:
+    """A metrics.json fixture: every metric of the DynamicHOI row equal to `value`, plus other rows."""
+    return {"rows": {"DynamicHOI": {k: value for k in ("mpjpe_mm", "pa_mpjpe_mm", "accel_mm_f2", "adds_auc10",
+                                                        "ho_offset_mm", "auc", "add_auc10", "deg5cm5_pct",
+                                                        "obj_accel_mm_f2")}, **rows}, "clips": 48}
+
+
+# ------------------------------------------------------------------------------------------------ run grid
+def test_base_is_the_shipped_recipe_with_grounding_and_physics(rt, base):
+    defaults = TrainConfig()
+    assert base.features == Path("data/synth/features") and base.steps == 600
+    assert base.use_dyn and base.use_act and base.grounding and base.prior == "student_t"
+    assert replace(base, root=None, out=defaults.out, features=None, steps=defaults.steps,
+                   progress=defaults.progress) == defaults
+
+
+def test_default_grid_is_variants_x_filters_x_seeds_with_identical_configs_trained_once(rt, base, tmp_path):
+    grid = rt.run_grid(base, rt.VARIANTS, (11, 0), (0, 1, 2), tmp_path)
+    # 14 rows, of which "L_diff + L_dyn + L_act" and "Student-t, fitted nu" are the full model: 12 configs.
+    assert len(rt.VARIANTS) == 14 and len(grid) == 12 * 2 * 3
+    assert len({r.name for r in grid}) == len(grid) and len({r.config for r in grid}) == len(grid)
+    full = [r for r in grid if r.variants[0] == "full"]
+    assert len(full) == 6
+    assert all(r.variants == ("full", "L_diff + L_dyn + L_act", "Student-t, fitted nu") for r in full)
+    assert {(r.config.smooth_window, r.config.seed) for r in full} == {(w, s) for w in (11, 0) for s in (0, 1, 2)}
+    assert all(r.config.out == tmp_path / r.name for r in grid)
+    assert [r.config.seed for r in grid] == sorted(r.config.seed for r in grid)  # one seed's pairs at a time
+    by_name = {r.name: r for r in grid}
+    geo = by_name["w_o_geometric-sg0-seed2"].config
+    assert replace(geo, out=base.out) == replace(base, geometric=False, smooth_window=0, seed=2)
+    nu5 = by_name["fixed_nu_5-sg11-seed1"].config
+    assert (nu5.prior, nu5.prior_nu, nu5.use_dyn, nu5.use_act) == ("student_t_fixed_nu", 5.0, True, True)
+    assert by_name["l_diff-sg11-seed0"].variants == ("L_diff",)
+    assert not by_name["l_diff-sg11-seed0"].config.use_dyn and not by_name["l_diff-sg11-seed0"].config.use_act
+
+
+def test_dedup_follows_the_configs_not_the_names(rt, base, tmp_path):
+    """With L_act off in the base, "L_diff + L_dyn" is the full model and "L_diff + L_act" is "L_diff"."""
+    grid = rt.run_grid(replace(base, use_act=False), rt.VARIANTS, (11,), (0,), tmp_path)
+    serves = {r.name: r.variants for r in grid}
+    assert serves["full-sg11-seed0"] == ("full", "L_diff + L_dyn", "L_diff + L_dyn + L_act", "Student-t, fitted nu")
+    assert serves["l_diff-sg11-seed0"] == ("L_diff", "L_diff + L_act")
+    assert len(grid) == 10
+
+
+def test_runs_option_selects_the_runs_serving_the_variants(rt, base, tmp_path):
+    grid = rt.run_grid(base, rt.VARIANTS, (11, 0), (0, 1), tmp_path)
+    assert rt.select_runs(grid, None) == grid
+    shared = rt.select_runs(grid, ["L_diff + L_dyn + L_act"])  # trained under the full model's directory
+    assert sorted(r.name for r in shared) == sorted(f"full-sg{w}-seed{s}" for w in (11, 0) for s in (0, 1))
+    two = rt.select_runs(grid, ["Gaussian", "w/o interaction"])
+    assert {r.variants for r in two} == {("Gaussian",), ("w/o interaction",)} and len(two) == 8
+
+
+def test_run_names(rt):
+    assert rt.run_name("w/o geometric", 11, 0) == "w_o_geometric-sg11-seed0"
+    assert rt.run_name("fixed nu=5", 0, 2) == "fixed_nu_5-sg0-seed2"
+    assert len({rt.run_name(n, 11, 0) for n in rt.VARIANT_NAMES}) == len(rt.VARIANT_NAMES)
+
+
+def test_options_parse_into_the_config_and_are_validated(rt):
+    cfg = rt.parse_args(["--runs", "full", "w/o geometric", "--seeds", "3", "--filters", "0", "--steps", "50",
+                         "--max-clips", "4"])
+    assert (cfg.runs, cfg.seeds, cfg.filters, cfg.steps, cfg.max_clips) == (("full", "w/o geometric"), (3,), (0,),
+                                                                            50, 4)
+    assert rt.parse_args([]) == rt.TablesConfig()
+    assert rt.command_line(rt.TablesConfig()) == ".venv/bin/python benchmarks/reconstruction_tables.py"
+    assert rt.command_line(cfg).endswith("--steps 50 --seeds 3 --filters 0 --max-clips 4")
+    for bad, msg in (({"runs": ("fulll",)}, "unknown variant 'fulll'"), ({"filters": (10,)}, "odd window"),
+                     ({"seeds": (0, 0)}, "distinct"), ({"steps": 0}, "positive")):
+        with pytest.raises(ValidationError, match=msg):
+            rt.TablesConfig(**bad)
+
+
+def test_a_run_directory_of_another_configuration_is_refused(rt, base, tmp_path):
+    run = rt.run_grid(base, rt.VARIANTS[:1], (11,), (0,), tmp_path)[0]
+    assert not rt.check_run_config(run)
+    (tmp_path / run.name).mkdir()
+    (tmp_path / run.name / "train_config.json").write_text(json.dumps(rt.plain_config(run.config)))
+    assert rt.check_run_config(run)
+    other = replace(run, config=replace(run.config, steps=500))
+    with pytest.raises(ValidationError, match="trained with steps=600, this grid asks steps=500"):
+        rt.check_run_config(other)
+
+
+# --------------------------------------------------------------------------------------------- aggregation
+def test_mean_and_sample_std_over_the_finished_seeds(rt, base, tmp_path):
+    grid = rt.run_grid(base, rt.VARIANTS, (11, 0), (0, 1, 2), tmp_path)
+    results = {"w_o_geometric-sg11-seed0": _metrics(10.0), "w_o_geometric-sg11-seed1": _metrics(12.0),
+               "w_o_geometric-sg11-seed2": _metrics(17.0), "w_o_geometric-sg0-seed1": _metrics(4.0)}
+    results["w_o_geometric-sg11-seed2"]["rows"]["DynamicHOI"]["accel_mm_f2"] = None  # no frame to average
+    row = rt.variant_row("w/o geometric", 11, grid, results)
+    mpjpe = row.cells[rt.METRICS.index("mpjpe_mm")]
+    # mean (10 + 12 + 17) / 3 = 13; sample variance ((-3)^2 + (-1)^2 + 4^2) / (3 - 1) = 13
+    assert (row.finished, row.planned, mpjpe.n_seeds) == (3, 3, 3)
+    assert mpjpe.mean == pytest.approx(13.0) and mpjpe.std == pytest.approx(math.sqrt(13.0))
+    accel = row.cells[rt.METRICS.index("accel_mm_f2")]
+    assert (accel.mean, accel.std, accel.n_seeds) == (pytest.approx(11.0), pytest.approx(math.sqrt(2.0)), 2)
+    assert rt.format_cell("mpjpe_mm", mpjpe, row.finished) == "13.00 ± 3.61"
+    assert rt.format_cell("accel_mm_f2", accel, row.finished) == "11.00 ± 1.41 (n=2)"
+    assert rt.format_cell("auc", mpjpe, row.finished) == "13.000 ± 3.606"  # AUC keeps 3 decimals
+    one = rt.variant_row("w/o geometric", 0, grid, results)  # n = 1: the value, no spread
+    cell = one.cells[0]
+    assert (one.finished, one.planned, cell.mean, cell.std) == (1, 3, 4.0, None)
+    assert rt.format_cell("mpjpe_mm", cell, one.finished) == "4.00" and rt.format_n(one) == "1 of 3"
+
+
+def test_a_run_shared_by_variants_counts_for_each(rt, base, tmp_path):
+    grid = rt.run_grid(base, rt.VARIANTS, (11,), (0, 1), tmp_path)
+    results = {"full-sg11-seed0": _metrics(1.0), "full-sg11-seed1": _metrics(3.0)}
+    rows = [rt.variant_row(n, 11, grid, results) for n in ("full", "L_diff + L_dyn + L_act", "Student-t, fitted nu")]
+    assert all((r.finished, r.cells[0].mean, r.cells[0].std) == (2, 2.0, pytest.approx(math.sqrt(2.0)))
+               for r in rows)
+
+
+def test_baseline_rows_come_from_a_metrics_json_without_seed(rt):
+    shipped = _metrics(5.0, **{"input estimates": {"mpjpe_mm": 12.0}, "smoothing (SG, window 15)": {"mpjpe_mm": 11.5}})
+    rows = rt.baseline_rows(shipped)
+    assert [r.label for r in rows] == ["input estimates", "smoothing (SG, window 15)"]
+    assert rows[0].cells[0].mean == 12.0 and rows[0].cells[1] is None and rt.format_n(rows[0]) == "-"
+    assert rt.format_cell("mpjpe_mm", rows[1].cells[0], rows[1].finished) == "11.50"
+
+
+# ----------------------------------------------------------------------------------------------- rendering
+def _rows(md: str, title: str) -> dict[str, list[str]]:
+    """{first cell: cells} of the markdown table under `## title`."""
+    lines = md.splitlines()
+    start = lines.index(f"## {title}") + 2
+    table = lines[start:lines.index("", start)]
+    return {cells[0]: cells for cells in ([c.strip() for c in line.strip("|").split("|")] for line in table)
+            if cells[0] != "---"}
+
+
+def test_tables_mark_missing_runs(rt, base, tmp_path):
+    cfg = rt.TablesConfig(out=tmp_path, seeds=(0, 1, 2), filters=(11, 0))
+    grid = rt.run_grid(base, rt.VARIANTS, cfg.filters, cfg.seeds, tmp_path)
+    results = {r.name: _metrics(2.0 + r.config.seed) for r in grid if r.name != "cauchy-sg0-seed1"}
+    results = {k: v for k, v in results.items() if not k.startswith("w_o_interaction-sg11")}
+    baselines = rt.baseline_rows(_metrics(0.0, **{"input estimates": {"mpjpe_mm": 12.0}}))
+    nll = {"Cauchy": 1.25, "Student-t, fitted nu": 0.75}
+    sections = rt.ablation_sections(grid, results, baselines, cfg.filters, nll)
+    assert [s.title for s in sections][:2] == ["Modules, output filter on (Savitzky-Golay, window 11)",
+                                               "Modules, output filter off"]
+    assert len(sections) == 6 and all(s.rows[0].label == "input estimates" for s in sections)
+    missing = rt.missing_runs(grid, results)
+    assert missing == ["w_o_interaction-sg11-seed0", "w_o_interaction-sg11-seed1", "cauchy-sg0-seed1",
+                       "w_o_interaction-sg11-seed2"]
+    prov = rt.provenance("0123456789abcdef", cfg, base, 48, missing, len(grid))
+    assert "commit 0123456" in prov and "600 steps" in prov and "seeds 0, 1, 2" in prov and "(48 clips)" in prov
+    assert f"PARTIAL: 4 of 72 runs missing ({', '.join(missing)})" in prov
+    assert "all 72 runs finished" in rt.provenance("abc", cfg, base, 48, [], 72)
+    md = rt.render_markdown(sections, prov, rt.command_line(cfg))
+    on = _rows(md, "Modules, output filter on (Savitzky-Golay, window 11)")
+    off = _rows(md, "Modules, output filter off")
+    assert on["w/o interaction"][1:] == ["-"] * len(rt.METRICS) + ["0 of 3"]  # no seed finished
+    # seeds 0, 1, 2 give 2, 3, 4: mean 3, std 1
+    assert off["w/o interaction"][1:] == [("3.000 ± 1.000" if k == "auc" else "3.00 ± 1.00")
+                                          for k in rt.METRICS] + ["3"]
+    assert on["input estimates"][1:3] == ["12.00", "-"] and on["input estimates"][-1] == "-"
+    prior_on = _rows(md, "Actuation prior distribution, output filter on (Savitzky-Golay, window 11)")
+    prior_off = _rows(md, "Actuation prior distribution, output filter off")
+    assert prior_on["Cauchy"][-2:] == ["3", "1.250"] and prior_on["Gaussian"][-1] == "-"
+    # Cauchy without the filter lost seed 1: 2 and 4, mean 3, std sqrt(2)
+    assert prior_off["Cauchy"][1] == "3.00 ± 1.41" and prior_off["Cauchy"][-2:] == ["2 of 3", "1.250"]
+    assert prior_off["Student-t, fitted nu"][-1] == "0.750" and "held-out NLL" in prior_off["method"]
+    lines = rt.render_csv(sections, prov).splitlines()
+    assert lines[0].startswith("table,smooth_window,method,n,planned,mpjpe_mm_mean,mpjpe_mm_std,")
+    cauchy_csv = [line for line in lines if ",Cauchy," in line]
+    assert cauchy_csv[1].startswith("distribution,0,Cauchy,2,3,3.0000,1.4142,") and ",1.2500," in cauchy_csv[1]
+    assert len(lines) == 1 + sum(len(s.rows) for s in sections)
+
+
+def test_distribution_priors_follow_the_variants(rt, base):
+    priors = rt.variant_priors(base)
+    assert list(priors) == ["Student-t, fitted nu", "fixed nu=5", "Gaussian", "Laplace", "Cauchy"]
+    assert (priors["fixed nu=5"].family, priors["fixed nu=5"].nu) == ("student_t_fixed_nu", 5.0)
+    assert priors["Student-t, fitted nu"].family == "student_t" and priors["Cauchy"].family == "cauchy"
