@@ -7,6 +7,7 @@ axis-angle of every rotation and on the translations.
 from __future__ import annotations
 
 import csv
+import math
 import os
 import random
 import socket
@@ -24,8 +25,8 @@ from dhoi_bench.core.model.diffusion import Diffusion, DiffusionConfig
 from dhoi_bench.core.errors import ShapeError, ValidationError
 from dhoi_bench.core.model.network import ModelConfig, RefinementNet
 from dhoi_bench.core.state import state_scale, trajectory_to_state
-from dhoi_bench.core.model.train import (CKPT_NAME, LOG_NAME, ClipCond, ClipPair, WindowDataset, _restore_rng,
-                                         batch_cond, collate, diffusion_loss, load_checkpoint, load_model,
+from dhoi_bench.core.model.train import (CKPT_NAME, LOG_NAME, NONFINITE_NAME, ClipCond, ClipPair, WindowDataset,
+                                         _restore_rng, batch_cond, collate, diffusion_loss, load_checkpoint, load_model,
                                          refine_clip, save_checkpoint, train, window_starts)
 from dhoi_bench.core.trajectory import HOITrajectory
 
@@ -153,6 +154,28 @@ def test_physics_terms_enter_the_loss(tmp_path):
     cfg = _cfg(tmp_path, steps=2, lambda_dyn=0.5, lambda_act=0.25, use_act=False)
     rec = train(cfg, ds, physics=physics)["history"][0]
     assert calls and rec["loss"] == pytest.approx(rec["l_diff"] + 0.5 * rec["l_dyn"], rel=1e-6)
+
+
+def test_a_non_finite_step_is_skipped_and_its_windows_logged(tmp_path):
+    """A physics term that returns NaN at step 2 (as a degenerate contact solve can): that update is skipped, the
+    weights stay finite, step 3 trains on, and the step's windows and diffusion steps are written to
+    nonfinite_steps.csv."""
+    ds = WindowDataset([make_pair(40, 0)], window=16, stride=8)
+    step = {"k": 0}
+
+    def physics(x_pred, x_gt, batch):
+        step["k"] += 1
+        bad = torch.tensor(float("nan")) if step["k"] == 2 else torch.zeros(())
+        return {"l_dyn": (x_pred - x_gt).abs().mean() + bad, "l_act": torch.zeros(())}
+
+    cfg = _cfg(tmp_path, steps=3, lambda_dyn=0.5, use_act=False)
+    with pytest.warns(RuntimeWarning, match="step 2: non-finite"):
+        out = train(cfg, ds, physics=physics)
+    assert all(torch.isfinite(p).all() for p in out["model"].parameters())
+    rows = list(csv.DictReader(open(tmp_path / NONFINITE_NAME)))
+    assert [r["step"] for r in rows] == ["2"] and rows[0]["l_dyn"] == "nan"
+    assert len(rows[0]["clips"].split()) == len(rows[0]["starts"].split()) == len(rows[0]["diffusion_steps"].split())
+    assert math.isfinite(out["history"][-1]["loss"])
 
 
 def test_resume_gives_identical_next_step_losses(tmp_path):

@@ -48,6 +48,7 @@ __all__ = ["ClipPair", "WindowDataset", "ClipCond", "PhysicsFn", "diffusion_loss
 
 LOG_NAME = "train_log.csv"
 CKPT_NAME = "checkpoint.pt"
+NONFINITE_NAME = "nonfinite_steps.csv"  # steps skipped for a non-finite loss or gradient (`_log_nonfinite`)
 LOG_FIELDS = ("step", "epoch", "lr", "loss", "l_diff", "l_dyn", "l_act", "grad_norm", "seconds")
 # PhysicsFn(x_pred (B, T, D), x_gt (B, T, D), batch) -> {"l_dyn": scalar, "l_act": scalar}
 PhysicsFn = Callable[[torch.Tensor, torch.Tensor, Mapping[str, torch.Tensor]], Mapping[str, torch.Tensor]]
@@ -351,6 +352,21 @@ def _step_generator(seed: int, step: int, rank: int) -> torch.Generator:
     return torch.Generator().manual_seed((seed * 1_000_003 + step * 7919 + rank * 104_729) % (2 ** 63))
 
 
+def _log_nonfinite(path: Path, step: int, batch: dict, n: torch.Tensor, losses: dict) -> None:
+    """Append the windows (clip index into the dataset's pairs, start frame), diffusion steps and loss values
+    of a skipped non-finite step to `path` (CSV), then warn."""
+    import warnings
+    new = not path.is_file()
+    with open(path, "a", newline="") as f:
+        w = csv.writer(f)
+        if new:
+            w.writerow(["step", "clips", "starts", "diffusion_steps", *losses])
+        w.writerow([step, " ".join(map(str, batch["clip"].tolist())), " ".join(map(str, batch["start"].tolist())),
+                    " ".join(map(str, n.tolist())), *(f"{float(v):.6g}" for v in losses.values())])
+    warnings.warn(f"training step {step}: non-finite loss or gradient, update skipped (windows in {path})",
+                  RuntimeWarning, stacklevel=2)
+
+
 def _truncate_log(path: Path, step: int) -> None:
     """Keep the rows of an existing log up to `step` (a resumed run re-logs the steps after its checkpoint)."""
     if not path.is_file():
@@ -450,7 +466,13 @@ def train(cfg: Any, dataset: WindowDataset, physics: PhysicsFn | None = None, st
             opt.zero_grad(set_to_none=True)
             loss.backward()
             gn = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-            opt.step()
+            if bool(torch.isfinite(gn)) and bool(torch.isfinite(loss.detach())):
+                opt.step()
+            else:  # one non-finite batch must not poison the weights: skip it and say which windows it held
+                opt.zero_grad(set_to_none=True)
+                if rank == 0:
+                    _log_nonfinite(out / NONFINITE_NAME, step + 1, batch, n,
+                                   {"l_diff": terms["l_diff"], "l_dyn": l_dyn, "l_act": l_act})
             sched.step()
             step += 1
             rec = {"step": step, "epoch": epoch, "lr": opt.param_groups[0]["lr"], "loss": float(loss.detach()),
