@@ -5,14 +5,13 @@
     .venv/bin/python scripts/train_default_model.py       # trains runs/default, writes the asset
 
 Runs `dhoi-bench train` with the `TrainConfig` defaults (simulated `dexycb` estimates, 4 estimate draws per clip,
-Savitzky-Golay output filter, 2000 steps) and visual grounding on the cached default-encoder features
-(`--features`; `--features none` trains without grounding), but, unless `--physics` is given, with L_diff alone:
-with the physics
-terms at their default weights L_diff plateaued at ~0.62 (mean over steps 750-1000) against ~0.20 without them on
-the built-in data, and the shipped model should be the best one measured (the loss ablation in
-`leaderboards/reconstruction_ablations_synth.md` reports both). Resumable like any training run; then writes the inference
-part of the checkpoint (model weights, model / diffusion / train configs, step; no optimizer or RNG state) to
-`--asset` atomically. `dhoi-bench reconstruct` loads that file when no `--checkpoint` is given.
+Savitzky-Golay output filter, per-anchor grounding tokens, diffusion steps drawn in proportion to eta_n, 2000
+steps) and visual grounding on the cached default-encoder features (`--features`; `--features none` trains
+without grounding), but, unless `--physics` is given, with L_diff alone: with the physics terms at their default
+weights the hand got worse on the built-in test split (MPJPE 11.60 -> 13.00 mm, PA-MPJPE 5.20 -> 6.10; ACCEL
+1.69 -> 1.40; README, "Reconstruction"), and the shipped model should be the best one measured. Resumable like
+any training run; then writes the inference part of the checkpoint (model weights, model / diffusion / train
+configs, step; no optimizer or RNG state) to `--asset` atomically. `dhoi-bench reconstruct` loads that file when no `--checkpoint` is given.
 """
 from __future__ import annotations
 

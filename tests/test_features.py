@@ -10,8 +10,10 @@ import torch
 from torch.nn import functional as F
 
 from dhoi_bench.core.errors import FormatError, MissingFileError, ShapeError, ValidationError
-from dhoi_bench.core.inputs.features import (DEFAULT_ENCODER_PATH, DINOV2_HUB_FILE, DefaultEncoder, Dinov2Encoder,
-                                      Dinov2ViT, VisualEncoder, cache_features, load_features)
+from dhoi_bench.core.inputs.default_encoder import (DEFAULT_ENCODER_PATH, NUM_HAND_KEYPOINTS, OFFSET_RADIUS,
+                                                    DefaultEncoder, decode_keypoints)
+from dhoi_bench.core.inputs.features import (DINOV2_HUB_FILE, Dinov2Encoder, Dinov2ViT, VisualEncoder, cache_features,
+                                             load_features)
 from dhoi_bench.core.inputs.features import _Attention  # noqa: PLC2701 - checked against torch's own attention
 
 
@@ -127,6 +129,23 @@ def test_default_encoder_deterministic_shape(default_encoder):
     assert torch.equal(a, default_encoder.encode(imgs))
 
 
+def test_decode_keypoints_reads_the_offset_votes_around_the_peak():
+    """A heatmap peaked at one cell whose 3 x 3 neighbourhood all vote for the same point decodes to that point,
+    sub-cell; at the image corner the cells outside the map are ignored."""
+    h, w, K = 6, 8, 2
+    hm = torch.full((1, K, h, w), -20.0)
+    off = torch.zeros(1, 2 * K, h, w)
+    ys, xs = torch.arange(h) * 8 + 3.5, torch.arange(w) * 8 + 3.5
+    targets = torch.tensor([[21.3, 17.8], [1.0, 2.0]])  # keypoint 0 near cell (2, 2), keypoint 1 at the corner
+    for k, (u, v) in enumerate(targets.tolist()):
+        i, j = int(v // 8), int(u // 8)
+        hm[0, k, max(i - 1, 0):i + 2, max(j - 1, 0):j + 2] = 2.0
+        hm[0, k, i, j] = 5.0
+        off[0, 2 * k] = (u - xs[None, :]) / OFFSET_RADIUS
+        off[0, 2 * k + 1] = (v - ys[:, None]) / OFFSET_RADIUS
+    torch.testing.assert_close(decode_keypoints(hm, off)[0], targets, atol=1e-4, rtol=0)
+
+
 def _heldout_frames(root):
     """Frames of held-out sequences (a dataset generated with another seed than the encoder's training data)."""
     from dhoi_bench.core.data.dexycb import DexYCB
@@ -144,7 +163,7 @@ def _heldout_frames(root):
 
 def test_default_encoder_carries_hand_information(default_encoder, tiny_synth):
     imgs, segs, j2d = _heldout_frames(tiny_synth)
-    feats, heatmaps, mask_logits = default_encoder.predict(imgs)
+    feats, heatmaps, _, mask_logits = default_encoder.predict(imgs)
     H, W = segs.shape[1:]
     pred = F.interpolate(mask_logits, scale_factor=8, mode="bilinear", align_corners=False)[..., :H, :W].argmax(1)
     hand = torch.from_numpy(segs == 255)
@@ -154,10 +173,34 @@ def test_default_encoder_carries_hand_information(default_encoder, tiny_synth):
     # the peak of the summed keypoint heatmaps lands near the centroid of the labelled 2D joints (a uniformly
     # random guess is ~120 px off on these 320 x 240 frames)
     w = feats.shape[-1]
-    peak = torch.sigmoid(heatmaps).sum(1).flatten(1).argmax(1)
+    peak = torch.sigmoid(heatmaps[:, :NUM_HAND_KEYPOINTS]).sum(1).flatten(1).argmax(1)
     uv = torch.stack([(peak % w) * 8 + 3.5, (peak // w) * 8 + 3.5], -1).numpy()
     err = np.linalg.norm(uv - j2d.mean(1), axis=-1)
     assert np.median(err) < 40.0, f"median keypoint-centroid error {np.median(err):.1f} px"
+
+
+def test_default_encoder_localises_keypoints_on_held_out_frames(default_encoder, tiny_synth):
+    """Decoded keypoints of held-out frames (seed 123) against the labels, beside the simulated `dexycb`
+    estimate's reprojection of the same frames (`scripts/train_default_encoder.py` computes both).
+
+    Measured on this fixture (16 frames): encoder hand 6.97 px mean, object centre 1.69 px; the estimate 3.96 and
+    0.73 px. On the 96 held-out frames of the built-in test split (`leaderboards/encoder_keypoints_synth.md`) the
+    encoder's object centre is better on average (3.67 vs 4.65 px: the estimate's errors are heavy-tailed) and its
+    hand worse (4.50 vs 2.14 px): the issue's "encoder below the estimate" holds for neither part here, and the
+    bounds below are the measured values with margin, so that a regression of the localisation fails."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("train_default_encoder", Path(__file__).resolve().parents[1]
+                                                  / "scripts" / "train_default_encoder.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    from dhoi_bench.core.data.dexycb import DexYCB
+
+    imgs, _, kps, est = script.load_frames(DexYCB(tiny_synth, "s0", "all"), 4, 8, estimates=True)
+    report = script.keypoint_report(default_encoder.keypoints(imgs).numpy(), est, kps)
+    assert report["encoder_hand_px_mean"] < 9.0, report
+    assert report["encoder_object_centre_px_mean"] < 3.0, report
+    assert report["estimate_hand_px_mean"] < 6.0, report  # the WiLoR-calibrated estimate (4.7 px at 615 px focal)
 
 
 # ------------------------------------------------------------------------------------------------ cache

@@ -76,7 +76,7 @@ def test_shipped_checkpoint_grounds_on_the_default_encoder():
     """The asset `dhoi-bench reconstruct` loads: inference-only, trained with grounding on the default encoder's
     features (so `make demo` caches those), and its config names no machine-specific path."""
     from dhoi_bench.reconstruct import default_checkpoint
-    from dhoi_bench.core.inputs.features import DefaultEncoder
+    from dhoi_bench.core.inputs.default_encoder import DefaultEncoder
     from dhoi_bench.core.model.train import load_checkpoint
 
     ck = load_checkpoint(default_checkpoint())

@@ -25,7 +25,8 @@ import torch
 from dhoi_bench.cli import main
 from dhoi_bench.core.errors import FormatError
 from dhoi_bench.core.hand.mano import export_mano_pickle, load_mano
-from dhoi_bench.core.inputs.features import DefaultEncoder, Dinov2Encoder
+from dhoi_bench.core.inputs.default_encoder import DefaultEncoder
+from dhoi_bench.core.inputs.features import Dinov2Encoder
 from dhoi_bench.core.model.train import load_checkpoint
 
 ASSETS = Path(__file__).resolve().parents[1] / "core" / "assets"
@@ -138,7 +139,7 @@ def test_checkpoint_with_payload_is_refused_before_it_runs(tmp_path, marker, kin
 @pytest.mark.parametrize("loader", ["default_encoder", "dinov2"])
 def test_encoder_weights_with_payload_are_refused_before_they_run(tmp_path, marker, loader):
     path = tmp_path / "weights.pt"
-    torch.save({"state_dict": {"proj.weight": _Payload("os.system", marker)}, "dim": 32}, path)
+    torch.save({"state_dict": {"proj.weight": _Payload("os.system", marker)}, "dim": 64}, path)
     with pytest.raises(FormatError, match=rf"{re.escape(str(path))}: .*refused to load .*system") as info:
         DefaultEncoder(path) if loader == "default_encoder" else Dinov2Encoder.from_checkpoint(path)
     assert "\n" not in str(info.value)
@@ -149,7 +150,7 @@ def test_shipped_checkpoints_load_with_the_safe_loaders():
         assert torch.serialization.get_unsafe_globals_in_checkpoint(ASSETS / name) == []
     ck = load_checkpoint(ASSETS / "dynamichoi_default.pt")
     assert {"model", "step", "model_config", "diffusion_config"} <= set(ck)
-    assert DefaultEncoder().dim == 32
+    assert DefaultEncoder().dim == 64
 
 
 # ----------------------------------------------------------------------------------------------- CLI

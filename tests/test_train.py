@@ -159,7 +159,7 @@ def test_physics_terms_enter_the_loss(tmp_path):
 def test_a_non_finite_step_is_skipped_and_its_windows_logged(tmp_path):
     """A physics term that returns NaN at step 2 (as a degenerate contact solve can): that update is skipped, the
     weights stay finite, step 3 trains on, and the step's windows and diffusion steps are written to
-    nonfinite_steps.csv."""
+    nonfinite_steps.csv, its prediction to nonfinite_step2.pt."""
     ds = WindowDataset([make_pair(40, 0)], window=16, stride=8)
     step = {"k": 0}
 
@@ -176,6 +176,8 @@ def test_a_non_finite_step_is_skipped_and_its_windows_logged(tmp_path):
     assert [r["step"] for r in rows] == ["2"] and rows[0]["l_dyn"] == "nan"
     assert len(rows[0]["clips"].split()) == len(rows[0]["starts"].split()) == len(rows[0]["diffusion_steps"].split())
     assert math.isfinite(out["history"][-1]["loss"])
+    dump = torch.load(tmp_path / "nonfinite_step2.pt", weights_only=True)
+    assert dump["x_pred"].shape[0] == len(dump["clip"]) == len(dump["start"])
 
 
 def test_resume_gives_identical_next_step_losses(tmp_path):

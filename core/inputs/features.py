@@ -16,11 +16,8 @@ Backends:
   17 x 23. The position embedding (a 37 x 37 grid for the 518 px pre-training size) is bicubically interpolated
   to the token grid with DINOv2's +0.1 scale-factor offset. Output: the last block's patch tokens after the final
   LayerNorm (DINOv2's `x_norm_patchtokens`) as (N, 384, h, w).
-- `DefaultEncoder`: the offline default shipped with the package (`core/assets/default_encoder.pt`, trained by
-  `scripts/train_default_encoder.py` on the built-in renders): 6 conv layers (receptive field 71 px),
-  stride 8, C = 32, with 1x1 heads
-  predicting 21 hand-keypoint heatmaps and a background / hand / object mask from those 32 channels. Any H, W:
-  h = ceil(H / 8), w = ceil(W / 8) (240 x 320 -> 30 x 40).
+- `DefaultEncoder` (`dhoi_bench.core.inputs.default_encoder`): the offline default shipped with the package, a
+  stride-8 CNN trained on the built-in renders to localise the hand and object keypoints (C = 64).
 
 Cache: `cache_features(clip, encoder, cache_dir)` writes `<clip_id>__<encoder_id>__<hash12>.npz` holding
 `features` (F, C, h, w) float16 plus its metadata; a later call with the same clip, encoder and weights returns
@@ -43,13 +40,11 @@ from torch.nn import functional as F
 
 from dhoi_bench.core.errors import FormatError, MissingFileError, ShapeError, ValidationError
 
-__all__ = ["VisualEncoder", "Dinov2Encoder", "Dinov2Config", "DefaultEncoder", "DefaultEncoderNet",
-           "DEFAULT_ENCODER_PATH", "DINOV2_HUB_FILE", "IMAGENET_MEAN", "IMAGENET_STD", "cache_features",
+__all__ = ["VisualEncoder", "Dinov2Encoder", "Dinov2Config", "DINOV2_HUB_FILE", "IMAGENET_MEAN", "IMAGENET_STD", "cache_features",
            "load_features", "make_encoder", "state_dict_hash", "check_images"]
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
-DEFAULT_ENCODER_PATH = Path(__file__).resolve().parents[1] / "assets" / "default_encoder.pt"
 DINOV2_HUB_FILE = "dinov2_vits14_pretrain.pth"  # torch.hub's file name of the ViT-S/14 backbone weights
 
 
@@ -332,90 +327,10 @@ class Dinov2Encoder:
         return torch.cat(out) if out else torch.zeros(0, self.dim, *self.feature_size(*x.shape[2:]))
 
 
-# ------------------------------------------------------------------------------------------------ default CNN
-MASK_CLASSES = ("background", "hand", "object")
-NUM_KEYPOINTS = 21
-
-
-class DefaultEncoderNet(nn.Module):
-    """Backbone: conv3x3 layers (channels, stride, dilation) with ReLU, then a linear 1x1 projection to C = 32
-    features; heads (1x1 on the features): 21 keypoint-heatmap logits and 3 mask logits (`MASK_CLASSES`)."""
-
-    LAYERS = ((16, 2, 1), (32, 2, 1), (32, 1, 1), (64, 2, 1), (64, 1, 1), (64, 1, 2))
-
-    def __init__(self, dim: int = 32) -> None:
-        super().__init__()
-        layers, c_in = [], 3
-        for c, s, d in self.LAYERS:
-            layers += [nn.Conv2d(c_in, c, 3, stride=s, padding=d, dilation=d), nn.ReLU(inplace=True)]
-            c_in = c
-        self.backbone = nn.Sequential(*layers)
-        self.proj = nn.Conv2d(c_in, dim, 1)
-        self.heatmap_head = nn.Conv2d(dim, NUM_KEYPOINTS, 1)
-        self.mask_head = nn.Conv2d(dim, len(MASK_CLASSES), 1)
-        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1))
-        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1))
-
-    def features(self, x: torch.Tensor) -> torch.Tensor:
-        """x (N, 3, H, W) in [0, 1] -> (N, C, ceil(H / 8), ceil(W / 8))."""
-        return self.proj(self.backbone((x - self.mean) / self.std))
-
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        f = self.features(x)
-        return f, self.heatmap_head(f), self.mask_head(f)
-
-
-class DefaultEncoder:
-    """`VisualEncoder` over the shipped `DefaultEncoderNet` weights (or `path`). `predict(images)` also returns
-    the training heads' outputs (heatmap logits (N, 21, h, w), mask logits (N, 3, h, w))."""
-
-    encoder_id = "default_cnn_v1"
-    patch = 8
-
-    def __init__(self, path: str | os.PathLike | None = None, device: str | torch.device = "cpu",
-                 batch_size: int = 16, net: DefaultEncoderNet | None = None) -> None:
-        if net is None:
-            path = Path(path) if path is not None else DEFAULT_ENCODER_PATH
-            if not path.is_file():
-                raise MissingFileError(f"default encoder weights not found: {path}; rebuild them with "
-                                       "`python scripts/train_default_encoder.py` (see its docstring)")
-            ckpt = _load_weights(path, "default-encoder checkpoint")
-            if not isinstance(ckpt, dict) or "state_dict" not in ckpt:
-                raise FormatError(f"{path}: expected a dict with 'state_dict' (and 'dim', 'meta')")
-            net = DefaultEncoderNet(int(ckpt.get("dim", 32)))
-            net.load_state_dict(_strict_check(net, ckpt["state_dict"], str(path)))
-            self.meta = dict(ckpt.get("meta", {}))
-        else:
-            self.meta = {}
-        self.net = net.eval().to(device)
-        self.net.requires_grad_(False)
-        self.dim = self.net.proj.out_channels
-        self.device, self.batch_size = torch.device(device), int(batch_size)
-        self.weights_hash = state_dict_hash(self.net.state_dict())
-
-    def feature_size(self, height: int, width: int) -> tuple[int, int]:
-        h, w = height, width
-        for _, s, _ in DefaultEncoderNet.LAYERS:
-            h, w = (h - 1) // s + 1, (w - 1) // s + 1
-        return h, w
-
-    @torch.no_grad()
-    def predict(self, images: np.ndarray | torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        x = check_images(images)
-        outs = [self.net(x[i:i + self.batch_size].to(self.device)) for i in range(0, x.shape[0], self.batch_size)]
-        if not outs:
-            h, w = self.feature_size(*x.shape[2:])
-            return (torch.zeros(0, self.dim, h, w), torch.zeros(0, NUM_KEYPOINTS, h, w),
-                    torch.zeros(0, len(MASK_CLASSES), h, w))
-        return tuple(torch.cat([o[k].float().cpu() for o in outs]) for k in range(3))  # type: ignore[return-value]
-
-    def encode(self, images: np.ndarray | torch.Tensor) -> torch.Tensor:
-        return self.predict(images)[0]
-
-
 def make_encoder(name: str, checkpoint: str | os.PathLike | None = None, device: str = "cpu") -> VisualEncoder:
     """"default" (checkpoint = other weights for the CNN, optional) or "dinov2" (checkpoint required)."""
     if name == "default":
+        from dhoi_bench.core.inputs.default_encoder import DefaultEncoder
         return DefaultEncoder(checkpoint, device=device)
     if name == "dinov2":
         if checkpoint is None:

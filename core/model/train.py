@@ -362,7 +362,7 @@ def _log_nonfinite(path: Path, step: int, batch: dict, n: torch.Tensor, losses: 
         if new:
             w.writerow(["step", "clips", "starts", "diffusion_steps", *losses])
         w.writerow([step, " ".join(map(str, batch["clip"].tolist())), " ".join(map(str, batch["start"].tolist())),
-                    " ".join(map(str, n.tolist())), *(f"{float(v):.6g}" for v in losses.values())])
+                    " ".join(map(str, n.tolist())), *(f"{float(v.detach()):.6g}" for v in losses.values())])
     warnings.warn(f"training step {step}: non-finite loss or gradient, update skipped (windows in {path})",
                   RuntimeWarning, stacklevel=2)
 
@@ -473,6 +473,9 @@ def train(cfg: Any, dataset: WindowDataset, physics: PhysicsFn | None = None, st
                 if rank == 0:
                     _log_nonfinite(out / NONFINITE_NAME, step + 1, batch, n,
                                    {"l_diff": terms["l_diff"], "l_dyn": l_dyn, "l_act": l_act})
+                    # the prediction alone reproduces the physics terms' gradient offline (`physics(x_pred, ...)`)
+                    torch.save({"x_pred": x_pred.detach().cpu(), "clip": batch["clip"].cpu(),
+                                "start": batch["start"].cpu()}, out / f"nonfinite_step{step + 1}.pt")
             sched.step()
             step += 1
             rec = {"step": step, "epoch": epoch, "lr": opt.param_groups[0]["lr"], "loss": float(loss.detach()),
