@@ -41,7 +41,7 @@ from torch.nn import functional as F
 from dhoi_bench.core.errors import FormatError, MissingFileError, ShapeError, ValidationError
 
 __all__ = ["VisualEncoder", "Dinov2Encoder", "Dinov2Config", "DINOV2_HUB_FILE", "IMAGENET_MEAN", "IMAGENET_STD", "cache_features",
-           "load_features", "make_encoder", "state_dict_hash", "check_images"]
+           "load_features", "state_dict_hash", "check_images"]
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -325,20 +325,6 @@ class Dinov2Encoder:
             xb = ((xb - self._mean) / self._std).to(self.device)
             out.append(self.model(xb).float().cpu())
         return torch.cat(out) if out else torch.zeros(0, self.dim, *self.feature_size(*x.shape[2:]))
-
-
-def make_encoder(name: str, checkpoint: str | os.PathLike | None = None, device: str = "cpu") -> VisualEncoder:
-    """"default" (checkpoint = other weights for the CNN, optional) or "dinov2" (checkpoint required)."""
-    if name == "default":
-        from dhoi_bench.core.inputs.default_encoder import DefaultEncoder
-        return DefaultEncoder(checkpoint, device=device)
-    if name == "dinov2":
-        if checkpoint is None:
-            raise ValidationError("encoder 'dinov2' needs --checkpoint: the ViT-S/14 weights "
-                                  f"({DINOV2_HUB_FILE}) or the torch hub directory holding them; they cannot be "
-                                  "downloaded by dhoi-bench")
-        return Dinov2Encoder.from_checkpoint(checkpoint, device=device)
-    raise ValidationError(f"encoder: got {name!r}, expected 'default' or 'dinov2'")
 
 
 # ------------------------------------------------------------------------------------------------ cache

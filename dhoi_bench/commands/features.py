@@ -13,11 +13,29 @@ from pathlib import Path
 from dhoi_bench.configs import DataFeaturesConfig
 
 
+def make_encoder(name: str, checkpoint: Path | None = None, device: str = "cpu"):
+    """The `VisualEncoder` named by `--encoder`: "default" (checkpoint = other weights for the CNN, optional) or
+    "dinov2" (checkpoint required)."""
+    from dhoi_bench.core.errors import ValidationError
+
+    if name == "default":
+        from dhoi_bench.core.inputs.default_encoder import DefaultEncoder
+        return DefaultEncoder(checkpoint, device=device)
+    if name == "dinov2":
+        from dhoi_bench.core.inputs.features import DINOV2_HUB_FILE, Dinov2Encoder
+        if checkpoint is None:
+            raise ValidationError("encoder 'dinov2' needs --checkpoint: the ViT-S/14 weights "
+                                  f"({DINOV2_HUB_FILE}) or the torch hub directory holding them; they cannot be "
+                                  "downloaded by dhoi-bench")
+        return Dinov2Encoder.from_checkpoint(checkpoint, device=device)
+    raise ValidationError(f"encoder: got {name!r}, expected 'default' or 'dinov2'")
+
+
 def run(cfg: DataFeaturesConfig) -> int:
     from tqdm import tqdm
 
     from dhoi_bench.core.data.dexycb import DexYCB
-    from dhoi_bench.core.inputs.features import cache_features, make_encoder
+    from dhoi_bench.core.inputs.features import cache_features
 
     if cfg.dataset == "hot3d":
         from dhoi_bench.core.data.hot3d import HOT3D
