@@ -76,7 +76,9 @@ def matrix_to_quat(R: torch.Tensor) -> torch.Tensor:
     q2 = torch.stack([
         1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22,
     ], dim=-1)
-    q_abs = torch.sqrt(torch.clamp(q2, min=0.0))
+    # floored at the smallest normal number, not 0: a rotation exactly about a coordinate axis has two candidates
+    # at exactly 0, where sqrt's gradient 1 / (2 sqrt(0)) times their zero upstream gradient would be NaN
+    q_abs = torch.sqrt(torch.clamp(q2, min=torch.finfo(q2.dtype).tiny))
     cands = torch.stack([
         torch.stack([q2[..., 0], m21 - m12, m02 - m20, m10 - m01], dim=-1),
         torch.stack([m21 - m12, q2[..., 1], m10 + m01, m02 + m20], dim=-1),

@@ -144,3 +144,19 @@ def test_batched_leading_dims_and_float32():
 def test_bad_shape_raises_clear_error():
     with pytest.raises(ShapeError, match=r"got shape \(4, 2\), expected \(\.\.\., 3\)"):
         rot.axis_angle_to_matrix(torch.zeros(4, 2))
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+@pytest.mark.parametrize("angle", [0.3, math.pi / 2, 2.5])
+def test_so3_log_gradient_is_finite_at_exact_axis_rotations(axis, angle):
+    """A rotation exactly about a coordinate axis has two Shepperd candidates at exactly 0; their sqrt once gave
+    NaN gradients (0 / 0), which turned a physics training step non-finite. The gradient now passes gradcheck."""
+    R = torch.as_tensor(Rotation.from_rotvec(angle * np.eye(3)[axis]).as_matrix(), dtype=torch.float64)
+    for i in range(3):  # make the axis row / column exact, as a hand-built rotation has them
+        if i != axis:
+            R[axis, i] = R[i, axis] = 0.0
+    R[axis, axis] = 1.0
+    R.requires_grad_(True)
+    rot.so3_log(R).sum().backward()
+    assert torch.isfinite(R.grad).all(), R.grad
+    assert torch.autograd.gradcheck(rot.so3_log, (R.detach().clone().requires_grad_(True),))
