@@ -146,8 +146,9 @@ def test_leaderboard_skip_bad_rows_says_how_many(tmp_path, capsys):
 def test_the_committed_results_still_read():
     from dhoi_bench.results import read_results
 
-    got = read_results(REPO / "leaderboards" / "results" / "policy.csv")
-    assert len(got.rows) == 32 and not got.skipped
+    path = REPO / "leaderboards" / "results" / "policy.csv"
+    got = read_results(path)
+    assert len(got.rows) == len(path.read_text().splitlines()) - 1 > 0 and not got.skipped
 
 
 def test_help_lists_tasks_without_doubled_defaults(capsys):
