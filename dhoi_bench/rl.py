@@ -152,13 +152,15 @@ def make_env(task: str, source: Path | None, action_mode: str, training: bool, r
 # ---------------------------------------------------------------------------------------------- identity
 def config_hash(cfg: RlConfig, hp: PpoSettings = PpoSettings()) -> str:
     """12 hex digits identifying what a run computes (task, source, seed, mode, budget, evaluation, PPO settings,
-    and how its reference is built: the retargeting config with its pipeline version, and the refinement)."""
+    how its reference is built: the retargeting config with its pipeline version, and the refinement; and the
+    training env's version)."""
     from dhoi_bench.envs.refine import RefineConfig
+    from dhoi_bench.envs.relocate import TRAINING_ENV_VERSION
     from dhoi_bench.retarget.reference import RetargetConfig
 
     key = {"task": cfg.task, "source": cfg.source, "seed": cfg.seed, "action_mode": cfg.action_mode,
            "timesteps": cfg.timesteps, "eval_episodes": cfg.eval_episodes, "ppo": asdict(hp),
-           "reference": [RetargetConfig().hash(), asdict(RefineConfig())]}
+           "reference": [RetargetConfig().hash(), asdict(RefineConfig())], "env": TRAINING_ENV_VERSION}
     return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
 

@@ -20,6 +20,7 @@ import dhoi_bench.retarget.constants as C
 from dhoi_bench.retarget.adroit import Coupling
 from dhoi_bench.retarget.reference import RobotReference
 
+TRAINING_ENV_VERSION = 2  # part of `dhoi_bench.rl.config_hash`: runs of training envs that differ never mix
 REWARD_TERMS: tuple[str, ...] = ("reward_approach", "reward_contact", "reward_object", "reward_lift", "reward_tips")
 FUTURE_STEPS: tuple[int, ...] = (1, 5, 10)
 OBS_DIM = 146
@@ -122,8 +123,10 @@ class RelocateEnv(gym.Env):
     **Episode.** H = L + hold_steps control steps (`episode_steps` fixes H, e.g. 60). Step t (1..H) compares
     the state to reference frame j = min(t, L - 1). `truncated` at t = H. In training mode `terminated` when
     (a) the object is more than 0.25 m from its reference, (b) the hand touches the object before the
-    pre-grasp frame p, or (c) at t = p the keypoint error e >= 5 cm (failed pre-grasp). Evaluation mode never
-    terminates.
+    reference's closure starts (`RobotReference.closure_start`, else the pre-grasp frame p), or (c) at t = p the
+    keypoint error e >= 5 cm (failed pre-grasp). Evaluation mode never terminates. (b) was "before p" until
+    TRAINING_ENV_VERSION 2: the staged closure touches 5-7 frames before p, so every training episode of every
+    ground-truth reference ended in the approach phase and PPO never trained on the grasp, lift or hold.
 
     **Action** (30,) in [-1, 1], `ADROIT_JOINTS` order. `absolute`: ctrl = lo + (a + 1)(hi - lo)/2 (joint
     ranges). `residual`: ctrl = clip(q_ref[t+1] + f[t+1] + c[t+1] + a * b) with b = 2 cm (arm slides), 0.1 rad
@@ -373,7 +376,7 @@ class RelocateEnv(gym.Env):
         reward = float(sum(terms.values()))
         terminated = False
         if cfg.training:
-            terminated = dist > 0.25 or (touching and t < plan.pregrasp) or (t == plan.pregrasp and e >= 0.05)
+            terminated = dist > 0.25 or (touching and t < self._ramp[0]) or (t == plan.pregrasp and e >= 0.05)
         truncated = (t >= self._H) and not terminated
         to_goal = float(np.linalg.norm(com - plan.goal))
         info = {**terms, "phase": phase, "touching": touching, "keypoint_error": e, "object_error": dist,

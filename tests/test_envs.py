@@ -280,3 +280,24 @@ def test_render_without_gl_backend_names_mujoco_gl(cache_dir, tmp_path):
         pytest.skip("a default GL context could be created without MUJOCO_GL (a display is available)")
     assert proc.returncode == 3, proc.stderr[-3000:]
     assert "MUJOCO_GL=egl" in proc.stdout
+
+
+@pytest.mark.parametrize("task", list(E.TASKS))
+def test_zero_action_ground_truth_training_episodes_run_to_the_end(task):
+    """In training mode the ground-truth reference followed with a zero residual is never terminated: an
+    early-contact rule that fires on the reference's own staged closure (it touched 5-7 frames before the
+    pre-grasp frame) ended every training episode in the approach phase, so PPO never saw the grasp or the lift."""
+    import warnings
+
+    from dhoi_bench.rl import make_env
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        env = make_env(task, None, "residual", training=True)
+    env.reset(seed=5_000_000)
+    for _ in range(1000):
+        _, _, terminated, truncated, info = env.step(np.zeros(env.action_space.shape))
+        assert not terminated, f"{task}: terminated at phase {info['phase']}"
+        if truncated:
+            break
+    assert truncated and info["phase"] == "hold"

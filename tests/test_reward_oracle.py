@@ -394,12 +394,15 @@ def test_training_terminates_on_failed_pregrasp_at_five_centimetres(reference, c
     assert term is (e_target >= 0.05)
 
 
-@pytest.mark.parametrize("when", ["before_pregrasp", "at_pregrasp"])
-def test_training_terminates_on_contact_before_pregrasp(reference, cache_dir, frozen, when):
+@pytest.mark.parametrize("when", ["before_closure", "at_closure", "at_pregrasp"])
+def test_training_terminates_on_contact_before_the_closure(reference, cache_dir, frozen, when):
+    """(b): touching the object terminates a training episode only before the reference's own closure starts
+    (`RobotReference.closure_start`, else the pre-grasp frame): the reference touches from there on."""
     env = make(reference, cache_dir, training=True)
     s = Script(env, seed=7)
-    p = s.plan.pregrasp
-    t = p - 1 if when == "before_pregrasp" else p
+    p, c = s.plan.pregrasp, env._ramp[0]
+    assert c <= p
+    t = {"before_closure": c - 1, "at_closure": c, "at_pregrasp": p}[when]
     s.walk_to(t - 1)
     g = p + 6  # the reference's grasp, carried to frame t: touching, keypoint error small
     s.place(s.plan.qpos[g], s.plan.obj_R[g], s.plan.obj_com[g], shift=s.plan.obj_com[t] - s.plan.obj_com[g])
@@ -407,7 +410,7 @@ def test_training_terminates_on_contact_before_pregrasp(reference, cache_dir, fr
     assert Raw(env).touching
     if t == p:
         assert info["keypoint_error"] < 0.05  # the pre-grasp itself is reached: only (b) could terminate
-    assert term is (t < p)
+    assert term is (t < c)
 
 
 def test_evaluation_mode_never_terminates(reference, cache_dir, frozen):
