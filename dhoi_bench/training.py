@@ -84,7 +84,8 @@ def build_physics(cfg: TrainConfig, pairs, clips):
     # L_dyn scales and the residual actuation prior come from the input estimates' errors (one entry per pair).
     estimates = [trajectory_to_state(p.est, as_tensor=True, dtype=torch.float64) for p in pairs]
     stats = fit_physics_stats([states[c.clip_id] for c in clips], contexts, [contacts[c.clip_id] for c in clips],
-                              PriorConfig(family=cfg.prior, nu=cfg.prior_nu), estimates=estimates)
+                              PriorConfig(family=cfg.prior, nu=cfg.prior_nu), estimates=estimates,
+                              act_forces=cfg.act_forces)
     stats.save(Path(cfg.out) / "physics_stats.npz")
     return make_physics_fn(contexts, stats, use_dyn=use_dyn, use_act=use_act), pairs
 

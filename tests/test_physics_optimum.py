@@ -1,7 +1,8 @@
 """Where the physics losses put their optimum, on windows of a tiny generated dataset with simulated estimates.
 
 L_dyn: no group (hand translation, hand rotations, object force, object torque) dominates on the input windows.
-L_act: the ground truth scores better than the input and better than the truth with its contact forces removed.
+L_act: the ground truth scores better than the input and better than the truth with its contact forces removed, and
+descending L_act alone from the input brings the hand closer to the truth.
 Batched terms: equal to the per-clip loop to 1e-10 (values and gradients), for clips with different hands, objects,
 gravity and frame rates. Gradients: float64 gradcheck through the whole batched pipeline on a tiny case.
 """
@@ -85,7 +86,9 @@ def test_l_act_truth_beats_input_and_truth_without_contact_forces(fixture):
     clips, win, stats = fixture
     gt = batch_dynamics(win["x"], win["ctx"])
     assert (gt["gate"].sum(-1)[win["contact"]] > 0).float().mean() > 0.9  # GT gates hold in GT contact frames
-    inp = batch_dynamics(win["y"], win["ctx"], gate=gt["gate"])  # the input's forces through the GT gates
+    assert stats.act_forces == "truth"
+    # the input's forces through the GT gates, explaining the GT wrench (what `physics_terms` scores)
+    inp = batch_dynamics(win["y"], win["ctx"], gate=gt["gate"], forces_from=gt)
     truth, inputs, no_contact = (_l_act_of(a, gt, win, stats) for a in (gt["actuation"], inp["actuation"], gt["tau"]))
     print(f"L_act residual prior: truth {truth:.2f}, input {inputs:.2f}, truth without contact forces {no_contact:.2f}")
     assert truth < inputs and truth < no_contact
@@ -96,6 +99,49 @@ def test_l_act_truth_beats_input_and_truth_without_contact_forces(fixture):
     m_truth, m_input, m_nof = (_l_act_of(a, gt, win, marginal) for a in (gt["actuation"], inp["actuation"], gt["tau"]))
     print(f"L_act marginal prior: truth {m_truth:.2f}, input {m_input:.2f}, truth without contact forces {m_nof:.2f}")
     assert m_truth < m_input
+
+
+def _hand_joints(x, clips_of_windows):
+    from dhoi_bench.core.state import state_to_rotations
+
+    out = []
+    for b, c in enumerate(clips_of_windows):
+        hand_R, hand_t, _, _ = state_to_rotations(x[b])
+        betas = torch.as_tensor(c["traj"].betas, dtype=x.dtype)[None].expand(len(hand_R), -1)
+        out.append(c["layers"][c["traj"].side].forward_rotmats(hand_R, betas, trans=hand_t).joints)
+    return torch.stack(out)
+
+
+@pytest.mark.parametrize("act_forces", ["truth", "prediction"])
+def test_descending_l_act_from_the_input_moves_the_hand_towards_the_truth(fixture, act_forces):
+    """Adam on L_act alone from the input estimate (hand and object free). With the GT wrench's contact forces
+    ("truth") the hand's joint error falls; with the prediction's own ("prediction") it is printed only: it rose
+    24.7 -> 32.5 mm on the windows of physics_loss's module docstring, the reason for the default."""
+    clips, win, _ = fixture
+    stats = fit_physics_stats([c["x"] for c in clips], [c["ctx"] for c in clips], [c["contact"] for c in clips],
+                              estimates=[c["y"] for c in clips], act_forces=act_forces)
+    keep = win["contact"].any(-1)
+    x, y, contact = win["x"][keep], win["y"][keep], win["contact"][keep]
+    ctxs = [c for c, k in zip(win["ctx"], keep.tolist()) if k]
+    owner = [next(c for c in clips if c["ctx"] is ctx) for ctx in ctxs]
+    gt_joints = _hand_joints(x, owner)
+    err = lambda z: float((_hand_joints(z.detach(), owner) - gt_joints).norm(dim=-1).mean())  # noqa: E731
+    delta = torch.zeros_like(y, requires_grad=True)
+    opt = torch.optim.Adam([delta], lr=1e-3)
+    first = None
+    for _ in range(60):
+        loss = physics_terms(y + delta, x, ctxs, contact, stats, use_dyn=False)["l_act"]
+        first = float(loss) if first is None else first
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    z = y + delta
+    last = float(physics_terms(z, x, ctxs, contact, stats, use_dyn=False)["l_act"])
+    print(f"L_act descent ({act_forces} forces): L_act {first:.2f} -> {last:.2f}, hand MPJPE "
+          f"{err(y) * 1e3:.2f} -> {err(z) * 1e3:.2f} mm")
+    assert last < first
+    if act_forces == "truth":
+        assert err(z) < 0.95 * err(y)
 
 
 def test_truth_is_a_stationary_point(fixture):

@@ -33,6 +33,15 @@ their input estimates y):
   for most finger DoFs, so the marginal prior scores the truth without contact forces better than the truth (on 8
   built-in clips, 4 folds of 6 fitting / 2 held-out clips: in every fold); the residual prior ranks the truth first
   by construction.
+- Which wrench the contact forces explain (`ActForces`, default "truth"): the prediction's forces f are inferred at
+  the prediction's anchors from the *ground-truth* object wrench about the GT centre of mass, so a_pred = tau_pred +
+  J_c(pred)^T f(anchors_pred; w_gt, com_gt). L_act then asks for a hand whose motion and grasp can produce the true
+  object's motion: it carries information from the object to the hand, and the hand's optimum does not depend on
+  the predicted object (which L_diff and L_dyn train). With the prediction's own wrench and centre of mass
+  ("prediction", the paper's literal form) an object error is best answered by a hand error that cancels it in
+  a_pred - a_gt: 200 Adam steps descending L_act alone from the input on 8 fixture windows (hand and object free)
+  lower it 55 -> 18 while the hand's MPJPE rises 24.7 -> 32.5 mm; with "truth" forces the same descent takes the
+  MPJPE 24.7 -> 18.8 mm and PA-MPJPE 5.54 -> 4.86 (`tests/test_physics_optimum.py` checks the direction).
 """
 from __future__ import annotations
 
@@ -61,6 +70,8 @@ CONTACT_THRESHOLD_M = 0.01  # an anchor closer than this to the (GT) object surf
 PUSH_ONLY = False           # unilateral contact forces (see the module docstring)
 ActMode = Literal["residual", "marginal"]
 ACT_MODES: tuple[str, ...] = ("residual", "marginal")
+ActForces = Literal["truth", "prediction"]
+ACT_FORCES: tuple[str, ...] = ("truth", "prediction")
 
 
 @dataclass
@@ -92,11 +103,15 @@ def make_context(layer, traj, mesh, mass: float, n_surface: int = 256, seed: int
 
 # ------------------------------------------------------------------------------------------ one clip (reference)
 def clip_dynamics(x: torch.Tensor, ctx: PhysicsContext, gate: torch.Tensor | None = None,
-                  push_only: bool = PUSH_ONLY) -> dict[str, torch.Tensor]:
-    """tau (T, 51) [N, N m], wrench (T, 6), actuation (T, 51), gate (T, K) of one clip's state x (T, D).
+                  push_only: bool = PUSH_ONLY, forces_from: dict[str, torch.Tensor] | None = None
+                  ) -> dict[str, torch.Tensor]:
+    """tau (T, 51) [N, N m], wrench (T, 6), actuation (T, 51), gate (T, K) and object centre of mass com (T, 3)
+    [m] of one clip's state x (T, D).
 
     gate: (T, K) anchors allowed to carry force (the GT's gate when scoring a prediction); None = this state's
-    own geometric gate (anchor within CONTACT_THRESHOLD_M of the surface)."""
+    own geometric gate (anchor within CONTACT_THRESHOLD_M of the surface). forces_from: another state's "wrench"
+    (T, 6) and "com" (T, 3) (the GT's, `ActForces` "truth"): the contact forces at this state's anchors are those
+    that explain that wrench about that centre of mass; None = this state's own."""
     x = x.to(torch.float64)
     hand_R, hand_t, obj_R, obj_t = state_to_rotations(x)
     q = generalized_coordinates(hand_R, hand_t)
@@ -115,8 +130,9 @@ def clip_dynamics(x: torch.Tensor, ctx: PhysicsContext, gate: torch.Tensor | Non
         raise ShapeError(f"gate: got shape {tuple(gate.shape)}, expected {tuple(query.distance.shape)} (T, K)")
     gate = gate.to(torch.float64)
     com = pose_points(ctx.com_body[None], obj_R, obj_t)[..., 0, :]
-    f = infer_contact_forces(grasp_map(anchors, com), w, gate, query.normal if push_only else None)
-    return {"tau": tau, "wrench": w, "actuation": active_actuation(tau, J_c, f), "gate": gate}
+    f_com, f_w = (com, w) if forces_from is None else (forces_from["com"], forces_from["wrench"])
+    f = infer_contact_forces(grasp_map(anchors, f_com), f_w, gate, query.normal if push_only else None)
+    return {"tau": tau, "wrench": w, "actuation": active_actuation(tau, J_c, f), "gate": gate, "com": com}
 
 
 def geometric_contact(x: torch.Tensor, ctx: PhysicsContext, min_anchors: int = 2) -> torch.Tensor:
@@ -301,9 +317,11 @@ def _surface_query(anchors: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
 
 
 def batch_dynamics(x: torch.Tensor, contexts: Sequence[PhysicsContext], gate: torch.Tensor | None = None,
-                   push_only: bool = PUSH_ONLY, actuation: bool = True) -> dict[str, torch.Tensor]:
+                   push_only: bool = PUSH_ONLY, actuation: bool = True,
+                   forces_from: dict[str, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
     """`clip_dynamics` of every clip of a batch at once: x (B, T, D) -> tau (B, T, 51), wrench (B, T, 6),
-    actuation (B, T, 51) and gate (B, T, K) (the given one, or each state's own geometric gate).
+    actuation (B, T, 51), gate (B, T, K) (the given one, or each state's own geometric gate) and com (B, T, 3);
+    forces_from: "wrench" (B, T, 6) and "com" (B, T, 3) the contact forces explain (see `clip_dynamics`).
 
     Contexts may differ in hand (betas, side), object, gravity and fps; their hands must share MANO's tree.
     actuation=False skips the contact part (the returned dict then has tau and wrench only).
@@ -340,8 +358,9 @@ def batch_dynamics(x: torch.Tensor, contexts: Sequence[PhysicsContext], gate: to
         raise ShapeError(f"gate: got shape {tuple(gate.shape)}, expected {tuple(anchors.shape[:-1])} (B, T, K)")
     gate = gate.to(torch.float64)
     com = torch.einsum("btij,bj->bti", obj_R, bt.com_body) + obj_t
-    f = infer_contact_forces(grasp_map(anchors, com), w, gate, normals if push_only else None)
-    out.update(actuation=active_actuation(tau, J_c, f), gate=gate)
+    f_com, f_w = (com, w) if forces_from is None else (forces_from["com"], forces_from["wrench"])
+    f = infer_contact_forces(grasp_map(anchors, f_com), f_w, gate, normals if push_only else None)
+    out.update(actuation=active_actuation(tau, J_c, f), gate=gate, com=com)
     return out
 
 
@@ -349,17 +368,21 @@ def batch_dynamics(x: torch.Tensor, contexts: Sequence[PhysicsContext], gate: to
 @dataclass(frozen=True)
 class PhysicsStats:
     """Training-set statistics: L_dyn scales of tau (51,) and wrench (6,), the actuation prior, the GT wrench
-    spread (6,) of the activity weight (None: w_scale), and which actuation prior it is (`ACT_MODES`)."""
+    spread (6,) of the activity weight (None: w_scale), which actuation prior it is (`ACT_MODES`), and which
+    wrench the contact forces of L_act explain (`ACT_FORCES`; the prior was fitted on actuations made so)."""
 
     tau_scale: torch.Tensor
     w_scale: torch.Tensor
     prior: ActuationPrior
     w_spread: torch.Tensor | None = None
     act_mode: ActMode = "marginal"
+    act_forces: ActForces = "prediction"
 
     def __post_init__(self) -> None:
         if self.act_mode not in ACT_MODES:
             raise ValidationError(f"PhysicsStats.act_mode: got {self.act_mode!r}, expected one of {ACT_MODES}")
+        if self.act_forces not in ACT_FORCES:
+            raise ValidationError(f"PhysicsStats.act_forces: got {self.act_forces!r}, expected one of {ACT_FORCES}")
 
     @property
     def activity_scale(self) -> torch.Tensor:
@@ -371,7 +394,7 @@ class PhysicsStats:
         prior_path = path.with_suffix(".prior.npz")
         self.prior.save(prior_path)
         arrays = {"tau_scale": self.tau_scale.numpy(), "w_scale": self.w_scale.numpy(),
-                  "act_mode": np.array(self.act_mode)}
+                  "act_mode": np.array(self.act_mode), "act_forces": np.array(self.act_forces)}
         if self.w_spread is not None:
             arrays["w_spread"] = self.w_spread.numpy()
         atomic_write_bytes(path, lambda f: np.savez(f, **arrays))
@@ -387,21 +410,28 @@ class PhysicsStats:
                 tau, w = torch.as_tensor(z["tau_scale"]), torch.as_tensor(z["w_scale"])
                 spread = torch.as_tensor(z["w_spread"]) if "w_spread" in z.files else None
                 mode = str(z["act_mode"]) if "act_mode" in z.files else "marginal"
+                forces = str(z["act_forces"]) if "act_forces" in z.files else "prediction"  # older statistics
         except (KeyError, ValueError, OSError) as exc:
             raise FormatError(f"{path}: malformed physics statistics ({exc})") from exc
-        return cls(tau, w, ActuationPrior.load(path.with_suffix(".prior.npz")), spread, mode)  # type: ignore[arg-type]
+        return cls(tau, w, ActuationPrior.load(path.with_suffix(".prior.npz")), spread, mode,  # type: ignore[arg-type]
+                   forces)  # type: ignore[arg-type]
 
 
 def fit_physics_stats(states: list[torch.Tensor], contexts: list[PhysicsContext], contacts: list[torch.Tensor],
                       prior_config: PriorConfig = PriorConfig(),
-                      estimates: list[torch.Tensor] | None = None) -> PhysicsStats:
+                      estimates: list[torch.Tensor] | None = None, act_forces: ActForces = "truth") -> PhysicsStats:
     """Statistics from GT training clips `states[i]` (T_i, D) with contexts and GT contact (T_i,), and optionally
     an input estimate `estimates[i]` of each (the lists may repeat a clip, once per estimate draw).
 
     With estimates ("residual"): tau_scale, w_scale = `robust_scale` of the input errors over all frames; the prior
     (location 0) is fitted on the actuation residuals a(y) - a(gt) of GT contact frames, both with the GT gates.
     Without ("marginal"): the scales are the GT spreads (`coordinate_scale`) and the prior is the paper's, fitted
-    on GT actuation in GT contact frames with at least one gated anchor (all frames when fewer than 10)."""
+    on GT actuation in GT contact frames with at least one gated anchor (all frames when fewer than 10).
+    act_forces: the contact forces of the input's actuation explain the GT wrench about the GT centre of mass
+    ("truth", the default) or the input's own ("prediction"); `physics_terms` then scores predictions the same way.
+    The marginal prior scores GT actuation only, where both are the same."""
+    if act_forces not in ACT_FORCES:
+        raise ValidationError(f"fit_physics_stats: act_forces {act_forces!r}, expected one of {ACT_FORCES}")
     if not (len(states) == len(contexts) == len(contacts)) or (estimates is not None and len(estimates) != len(states)):
         raise ValidationError(f"fit_physics_stats: {len(states)} states, {len(contexts)} contexts, {len(contacts)} "
                               f"contacts, {None if estimates is None else len(estimates)} estimates must match")
@@ -419,8 +449,10 @@ def fit_physics_stats(states: list[torch.Tensor], contexts: list[PhysicsContext]
             if len(samples) <= 10:
                 samples = torch.cat([g["actuation"] for g in gts])
             tau_scale = coordinate_scale(torch.cat([g["tau"] for g in gts]))
-            return PhysicsStats(tau_scale, w_spread, fit_prior(samples, prior_config), w_spread, "marginal")
-        ests = [clip_dynamics(y, ctx, gate=g["gate"]) for y, ctx, g in zip(estimates, contexts, gts)]
+            return PhysicsStats(tau_scale, w_spread, fit_prior(samples, prior_config), w_spread, "marginal",
+                                act_forces)
+        ests = [clip_dynamics(y, ctx, gate=g["gate"], forces_from=g if act_forces == "truth" else None)
+                for y, ctx, g in zip(estimates, contexts, gts)]
         tau_scale = robust_scale(torch.cat([e["tau"] - g["tau"] for e, g in zip(ests, gts)]))
         w_scale = robust_scale(torch.cat([e["wrench"] - g["wrench"] for e, g in zip(ests, gts)]))
         res = [(e["actuation"] - g["actuation"])[c.bool()] for e, g, c in zip(ests, gts, contacts)]
@@ -428,12 +460,12 @@ def fit_physics_stats(states: list[torch.Tensor], contexts: list[PhysicsContext]
         if len(samples) <= 10:
             samples = torch.cat([e["actuation"] - g["actuation"] for e, g in zip(ests, gts)])
         prior = fit_prior(samples, replace(prior_config, location=0.0))
-    return PhysicsStats(tau_scale, w_scale, prior, w_spread, "residual")
+    return PhysicsStats(tau_scale, w_scale, prior, w_spread, "residual", act_forces)
 
 
 # ------------------------------------------------------------------------------------------ the terms
 def _stack_gt(gt_dynamics: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
-    return {k: torch.stack([g[k] for g in gt_dynamics]) for k in ("tau", "wrench", "actuation", "gate")}
+    return {k: torch.stack([g[k] for g in gt_dynamics]) for k in ("tau", "wrench", "actuation", "gate", "com")}
 
 
 def physics_terms(x_pred: torch.Tensor, x_gt: torch.Tensor, contexts: list[PhysicsContext], contact_gt: torch.Tensor,
@@ -451,7 +483,8 @@ def physics_terms(x_pred: torch.Tensor, x_gt: torch.Tensor, contexts: list[Physi
     else:
         with torch.no_grad():
             gt = batch_dynamics(x_gt, contexts)
-    pred = batch_dynamics(x_pred, contexts, gate=gt["gate"], actuation=use_act)
+    pred = batch_dynamics(x_pred, contexts, gate=gt["gate"], actuation=use_act,
+                          forces_from=gt if stats.act_forces == "truth" else None)
     out = {"l_dyn": zero, "l_act": zero}
     if use_dyn:
         out["l_dyn"] = l_dyn(pred["tau"], gt["tau"], pred["wrench"], gt["wrench"], stats.tau_scale, stats.w_scale,
@@ -474,7 +507,7 @@ def physics_terms_loop(x_pred: torch.Tensor, x_gt: torch.Tensor, contexts: list[
     for b, ctx in enumerate(contexts):
         with torch.no_grad():
             gt = clip_dynamics(x_gt[b], ctx)
-        pred = clip_dynamics(x_pred[b], ctx, gate=gt["gate"])
+        pred = clip_dynamics(x_pred[b], ctx, gate=gt["gate"], forces_from=gt if stats.act_forces == "truth" else None)
         if use_dyn:
             l_d.append(l_dyn(pred["tau"], gt["tau"], pred["wrench"], gt["wrench"], stats.tau_scale, stats.w_scale,
                              penalty="charbonnier", balance="groups"))
