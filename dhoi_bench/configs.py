@@ -137,9 +137,9 @@ class TrainConfig:
     log_every: int = _help("CSV/TensorBoard log every this many steps", default=10)
     resume: bool = _help("resume from OUT/checkpoint.pt when it exists", default=True)
     progress: bool = _help("show a progress bar", default=True)
-    lambda_dyn: float = _help("weight lambda_d of L_dyn (on the built-in training estimates L_diff is 1.04, "
-                              "L_dyn 0.42, L_act 71: the defaults give each physics term ~0.4 of L_diff there)",
-                              default=1.0)
+    lambda_dyn: float = _help("weight lambda_d of L_dyn (on 256 built-in training windows the input estimates "
+                              "give L_diff 1.04, L_dyn 0.45, L_act 64: the defaults give each physics term "
+                              "0.3-0.45 of L_diff there)", default=1.0)
     lambda_act: float = _help("weight lambda_a of L_act (see lambda_dyn)", default=5e-3)
     use_dyn: bool = _help("use the dynamics loss L_dyn (loss ablation)", default=True)
     use_act: bool = _help("use the actuation loss L_act (loss ablation)", default=True)
