@@ -106,6 +106,8 @@ class TablesConfig:
                                     "window 11, 0 = off)", default=(11, 0))
     runs: tuple[str, ...] | None = _opt("train only these variants, each quoted (the tables show every finished "
                                         "run): " + ", ".join(f'"{n}"' for n in VARIANT_NAMES), default=None)
+    tables_only: bool = _opt("train nothing: write the tables from the finished runs (a grid run in parts)",
+                             default=False)
     max_clips: int | None = _opt("train on at most this many training clips (smoke tests; the test split is "
                                  "always scored whole)", default=None)
     out: Path = _opt("root of the run directories", default=Path("runs/tables"))
@@ -430,11 +432,11 @@ def prior_nll(root: Path, priors: Mapping[str, PriorConfig]) -> dict[str, float]
 
 def command_line(cfg: TablesConfig) -> str:
     """The command that regenerates `cfg`'s tables: the script with the options that differ from the defaults,
-    less --runs (it only limits what one invocation trains)."""
+    less --runs and --tables-only (they only limit what one invocation trains)."""
     default, parts = TablesConfig(), [".venv/bin/python benchmarks/reconstruction_tables.py"]
     for f in fields(TablesConfig):
         value = getattr(cfg, f.name)
-        if f.name != "runs" and value != getattr(default, f.name):
+        if f.name not in ("runs", "tables_only") and value != getattr(default, f.name):
             parts.append(f"--{f.name.replace('_', '-')} " + (" ".join(map(str, value)) if isinstance(value, tuple)
                                                            else str(value)))
     return " ".join(parts)
@@ -460,7 +462,8 @@ def run(cfg: TablesConfig) -> list[Path]:
     grid = run_grid(base, VARIANTS, cfg.filters, cfg.seeds, cfg.out)
     estimates = _estimates(cfg.root, cfg.out / "estimates")
     shipped = _score(cfg, estimates, None, cfg.out / "shipped")
-    _train_and_score(select_runs(grid, cfg.runs), cfg, estimates)
+    if not cfg.tables_only:
+        _train_and_score(select_runs(grid, cfg.runs), cfg, estimates)
     results = load_results(grid)
     baselines = baseline_rows(shipped)
     sections = [Section("Main: the shipped checkpoint", "main", None,

@@ -105,6 +105,8 @@ def test_options_parse_into_the_config_and_are_validated(rt):
     assert rt.parse_args([]) == rt.TablesConfig()
     assert rt.command_line(rt.TablesConfig()) == ".venv/bin/python benchmarks/reconstruction_tables.py"
     assert rt.command_line(cfg).endswith("--steps 50 --seeds 3 --filters 0 --max-clips 4")
+    only = rt.parse_args(["--tables-only", "--seeds", "3"])
+    assert only.tables_only and rt.command_line(only).endswith("reconstruction_tables.py --seeds 3")
     for bad, msg in (({"runs": ("fulll",)}, "unknown variant 'fulll'"), ({"filters": (10,)}, "odd window"),
                      ({"seeds": (0, 0)}, "distinct"), ({"steps": 0}, "positive")):
         with pytest.raises(ValidationError, match=msg):
