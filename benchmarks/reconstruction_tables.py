@@ -13,8 +13,8 @@ fitted nu, all modules), with visual grounding on the cached features (`--featur
 one variant's change, for every seed of `--seeds` (`TrainConfig.seed`) and every output filter of `--filters`
 (`TrainConfig.smooth_window`: 11 = the Savitzky-Golay output filter, 0 = off). Each is scored like
 `dhoi-bench reconstruct` on one set of simulated `dexycb` val / test estimates (seed 0, written once to
-OUT/estimates). Identical configurations train once (full serves three rows): 13 configurations x 2 filters x
-3 seeds = 78 training runs by default, minutes per run on 2 cores. A "main" section scores the shipped
+OUT/estimates). Identical configurations train once (full serves three rows): 14 configurations x 2 filters x
+3 seeds = 84 training runs by default, minutes per run on 2 cores. A "main" section scores the shipped
 checkpoint (`core/assets/dynamichoi_default.pt`, `scripts/train_default_model.py`'s recipe) once; its input
 estimates and Savitzky-Golay smoothing rows (no training seed) head every table.
 
@@ -80,6 +80,7 @@ VARIANTS = (
     Variant("loss", "L_diff + L_act", (("use_dyn", False),)),
     Variant("loss", "L_diff + L_act, prediction's forces", (("use_dyn", False), ("act_forces", "prediction"))),
     Variant("loss", "L_diff + L_dyn + L_act"),
+    Variant("loss", "L_diff + L_dyn + L_act, one prior for loaded and free DoFs", (("act_prior_split", False),)),
     Variant("distribution", "Student-t, fitted nu"),
     Variant("distribution", "fixed nu=5", (("prior", "student_t_fixed_nu"), ("prior_nu", 5.0))),
     Variant("distribution", "Gaussian", (("prior", "gaussian"),)),

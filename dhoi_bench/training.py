@@ -85,7 +85,7 @@ def build_physics(cfg: TrainConfig, pairs, clips):
     estimates = [trajectory_to_state(p.est, as_tensor=True, dtype=torch.float64) for p in pairs]
     stats = fit_physics_stats([states[c.clip_id] for c in clips], contexts, [contacts[c.clip_id] for c in clips],
                               PriorConfig(family=cfg.prior, nu=cfg.prior_nu), estimates=estimates,
-                              act_forces=cfg.act_forces)
+                              act_forces=cfg.act_forces, split_loaded=cfg.act_prior_split)
     stats.save(Path(cfg.out) / "physics_stats.npz")
     return make_physics_fn(contexts, stats, use_dyn=use_dyn, use_act=use_act), pairs
 

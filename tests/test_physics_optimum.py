@@ -219,9 +219,34 @@ def test_stats_roundtrip(fixture, tmp_path):
     _, win, stats = fixture
     path = stats.save(tmp_path / "physics_stats.npz")
     back = PhysicsStats.load(path)
-    assert back.act_mode == "residual"
+    assert back.act_mode == "residual" and back.act_forces == "truth"
+    np.testing.assert_array_equal(back.prior_loaded.sigma, stats.prior_loaded.sigma)
     for k in ("tau_scale", "w_scale", "w_spread"):
         np.testing.assert_array_equal(getattr(back, k).numpy(), getattr(stats, k).numpy())
     a = physics_terms(win["y"][:2], win["x"][:2], win["ctx"][:2], win["contact"][:2], stats)
     b = physics_terms(win["y"][:2], win["x"][:2], win["ctx"][:2], win["contact"][:2], back)
     assert all(float(a[k]) == float(b[k]) for k in a)
+
+
+def test_loaded_dofs_follow_the_kinematic_tree(fixture):
+    from dhoi_bench.core.physics.physics_loss import anchor_dof_map, loaded_dofs
+
+    clips, win, stats = fixture
+    hand = clips[0]["ctx"].hand
+    m = anchor_dof_map(hand)
+    parents = hand.parents.tolist()
+    for k, link in enumerate(hand.anchor_link_ids.tolist()):
+        chain, j = set(), link
+        while j > 0:
+            chain.add(j)
+            j = parents[j]
+        want = [d < 6 or (d - 3) // 3 in chain for d in range(51)]
+        assert m[k].tolist() == want, (k, link)
+    gate = torch.zeros(1, 2, len(m))
+    gate[0, 1, 0] = 1.0
+    got = loaded_dofs(gate, [clips[0]["ctx"]])
+    assert not got[0, 0].any() and got[0, 1].tolist() == m[0].tolist()
+    # the split prior: a loaded DoF's residuals are wider than the free ones wherever both were fitted
+    assert stats.prior_loaded is not None
+    wider = stats.prior_loaded.sigma[6:] >= stats.prior.sigma[6:]
+    assert wider.mean() > 0.8, wider

@@ -184,7 +184,8 @@ def activity_weight(wrench_gt: torch.Tensor, contact: torch.Tensor, mass, gravit
 
 
 def l_act(a: torch.Tensor, prior: ActuationPrior, contact: torch.Tensor, alpha: torch.Tensor,
-          mask: torch.Tensor | None = None, full: bool = False, reference: torch.Tensor | None = None) -> torch.Tensor:
+          mask: torch.Tensor | None = None, full: bool = False, reference: torch.Tensor | None = None,
+          loaded: torch.Tensor | None = None, prior_loaded: ActuationPrior | None = None) -> torch.Tensor:
     """Actuation-prior objective (paper Eq. lact), mean over frames.
 
     L = mean_t alpha_t c_t sum_d nll_d(a_{t,d}); with full=False (default) nll_d is exactly the bracket of
@@ -198,6 +199,8 @@ def l_act(a: torch.Tensor, prior: ActuationPrior, contact: torch.Tensor, alpha: 
         reference: (..., T, D) optional; when given the prior scores the residual a - reference, minus its score at
             zero residual (the residual prior: `reference` = ground-truth actuation, prior fitted with location 0
             on training residuals; then L >= 0 with equality at the reference).
+        loaded, prior_loaded: (..., T, D) bool and a second prior, both or neither: entries where `loaded` holds
+            (a gated contact force acts through the DoF) are scored by `prior_loaded`, the others by `prior`.
     Returns:
         scalar.
     """
@@ -208,9 +211,18 @@ def l_act(a: torch.Tensor, prior: ActuationPrior, contact: torch.Tensor, alpha: 
     if contact.shape != a.shape[:-1] or alpha.shape != a.shape[:-1]:
         raise ShapeError(f"l_act: contact {tuple(contact.shape)} and alpha {tuple(alpha.shape)} must be "
                          f"{tuple(a.shape[:-1])} (..., T)")
-    if reference is None:
-        nll = prior.nll(a, full=full).sum(-1)
-    else:  # the residual's density, shifted so that a == reference scores 0
-        nll = prior.nll(a - reference, full=full).sum(-1) - prior.nll(a.new_zeros(prior.dim), full=full).sum()
+    if (loaded is None) != (prior_loaded is None):
+        raise ValidationError("l_act: pass both `loaded` and `prior_loaded`, or neither")
+    if loaded is not None and loaded.shape != a.shape:
+        raise ShapeError(f"l_act: loaded {tuple(loaded.shape)} must match a {tuple(a.shape)}")
+
+    def per_dof(p: ActuationPrior) -> torch.Tensor:
+        if reference is None:
+            return p.nll(a, full=full)
+        # the residual's density, shifted so that a == reference scores 0
+        return p.nll(a - reference, full=full) - p.nll(a.new_zeros(p.dim), full=full)
+
+    nll = per_dof(prior) if loaded is None else torch.where(loaded, per_dof(prior_loaded), per_dof(prior))
+    nll = nll.sum(-1)
     per_frame = alpha.to(a.dtype) * contact.to(a.dtype) * nll
     return _frame_mean(per_frame, mask)

@@ -142,6 +142,26 @@ def geometric_contact(x: torch.Tensor, ctx: PhysicsContext, min_anchors: int = 2
         return clip_dynamics(x, ctx)["gate"].sum(-1) >= min_anchors
 
 
+def anchor_dof_map(hand: HandDynamics) -> torch.Tensor:
+    """(K, 51) bool: the generalized coordinates a force at anchor k acts through, i.e. the root's 6 and the 3
+    Euler angles of every link from the anchor's link up to the root (`contact.active_actuation`'s J_c^T f)."""
+    parents = hand.parents.tolist()
+    out = torch.zeros(len(hand.anchor_link_ids), 51, dtype=torch.bool)
+    for k, j in enumerate(hand.anchor_link_ids.tolist()):
+        out[k, :6] = True
+        while j > 0:
+            out[k, 3 + 3 * j:6 + 3 * j] = True
+            j = parents[j]
+    return out
+
+
+def loaded_dofs(gate: torch.Tensor, contexts: Sequence[PhysicsContext]) -> torch.Tensor:
+    """(B, T, 51) bool: DoFs a gated anchor's force acts through, per frame, from gate (B, T, K) of B contexts."""
+    maps = torch.stack([anchor_dof_map(c.hand) for c in contexts]).to(gate.dtype if gate.is_floating_point()
+                                                                       else torch.float64)
+    return torch.einsum("btk,bkd->btd", gate.to(maps.dtype), maps) > 0
+
+
 # ------------------------------------------------------------------------------------------ a batch of clips
 class _Batch(NamedTuple):
     """Per-clip constants of B contexts, stacked (float64)."""
@@ -377,6 +397,7 @@ class PhysicsStats:
     w_spread: torch.Tensor | None = None
     act_mode: ActMode = "marginal"
     act_forces: ActForces = "prediction"
+    prior_loaded: ActuationPrior | None = None  # residual prior of loaded DoFs (`loaded_dofs`); `prior` the rest
 
     def __post_init__(self) -> None:
         if self.act_mode not in ACT_MODES:
@@ -397,6 +418,8 @@ class PhysicsStats:
                   "act_mode": np.array(self.act_mode), "act_forces": np.array(self.act_forces)}
         if self.w_spread is not None:
             arrays["w_spread"] = self.w_spread.numpy()
+        if self.prior_loaded is not None:
+            self.prior_loaded.save(path.with_suffix(".prior_loaded.npz"))
         atomic_write_bytes(path, lambda f: np.savez(f, **arrays))
         return path
 
@@ -413,13 +436,15 @@ class PhysicsStats:
                 forces = str(z["act_forces"]) if "act_forces" in z.files else "prediction"  # older statistics
         except (KeyError, ValueError, OSError) as exc:
             raise FormatError(f"{path}: malformed physics statistics ({exc})") from exc
+        loaded = path.with_suffix(".prior_loaded.npz")
         return cls(tau, w, ActuationPrior.load(path.with_suffix(".prior.npz")), spread, mode,  # type: ignore[arg-type]
-                   forces)  # type: ignore[arg-type]
+                   forces, ActuationPrior.load(loaded) if loaded.is_file() else None)  # type: ignore[arg-type]
 
 
 def fit_physics_stats(states: list[torch.Tensor], contexts: list[PhysicsContext], contacts: list[torch.Tensor],
                       prior_config: PriorConfig = PriorConfig(),
-                      estimates: list[torch.Tensor] | None = None, act_forces: ActForces = "truth") -> PhysicsStats:
+                      estimates: list[torch.Tensor] | None = None, act_forces: ActForces = "truth",
+                      split_loaded: bool = True) -> PhysicsStats:
     """Statistics from GT training clips `states[i]` (T_i, D) with contexts and GT contact (T_i,), and optionally
     an input estimate `estimates[i]` of each (the lists may repeat a clip, once per estimate draw).
 
@@ -429,7 +454,12 @@ def fit_physics_stats(states: list[torch.Tensor], contexts: list[PhysicsContext]
     on GT actuation in GT contact frames with at least one gated anchor (all frames when fewer than 10).
     act_forces: the contact forces of the input's actuation explain the GT wrench about the GT centre of mass
     ("truth", the default) or the input's own ("prediction"); `physics_terms` then scores predictions the same way.
-    The marginal prior scores GT actuation only, where both are the same."""
+    The marginal prior scores GT actuation only, where both are the same.
+    split_loaded (residual prior): fit one prior on the residuals of DoFs a gated anchor's force acts through
+    (`loaded_dofs`) and one on the others. Their residuals differ by two orders of magnitude (median |r| 7.6e-3
+    against 7.2e-5 N m at the middle finger's distal joint, input estimates of the built-in test clips), so one
+    prior fitted on both is a very heavy-tailed mixture (nu 0.25-0.4 there) whose loaded entries carry 99 % of
+    L_act, in its log regime."""
     if act_forces not in ACT_FORCES:
         raise ValidationError(f"fit_physics_stats: act_forces {act_forces!r}, expected one of {ACT_FORCES}")
     if not (len(states) == len(contexts) == len(contacts)) or (estimates is not None and len(estimates) != len(states)):
@@ -455,12 +485,29 @@ def fit_physics_stats(states: list[torch.Tensor], contexts: list[PhysicsContext]
                 for y, ctx, g in zip(estimates, contexts, gts)]
         tau_scale = robust_scale(torch.cat([e["tau"] - g["tau"] for e, g in zip(ests, gts)]))
         w_scale = robust_scale(torch.cat([e["wrench"] - g["wrench"] for e, g in zip(ests, gts)]))
-        res = [(e["actuation"] - g["actuation"])[c.bool()] for e, g, c in zip(ests, gts, contacts)]
-        samples = torch.cat(res)
-        if len(samples) <= 10:
-            samples = torch.cat([e["actuation"] - g["actuation"] for e, g in zip(ests, gts)])
-        prior = fit_prior(samples, replace(prior_config, location=0.0))
-    return PhysicsStats(tau_scale, w_scale, prior, w_spread, "residual", act_forces)
+        keep = [c.bool() for c in contacts]
+        if sum(int(k.sum()) for k in keep) <= 10:  # too few contact frames: every frame
+            keep = [torch.ones_like(k) for k in keep]
+        samples = torch.cat([(e["actuation"] - g["actuation"])[k] for e, g, k in zip(ests, gts, keep)])
+        config = replace(prior_config, location=0.0)
+        if not split_loaded:
+            return PhysicsStats(tau_scale, w_scale, fit_prior(samples, config), w_spread, "residual", act_forces)
+        loaded = torch.cat([loaded_dofs(g["gate"][None], [ctx])[0][k] for g, ctx, k in zip(gts, contexts, keep)])
+        free, load = _fit_masked(samples, ~loaded, config), _fit_masked(samples, loaded, config)
+    return PhysicsStats(tau_scale, w_scale, free, w_spread, "residual", act_forces, load)
+
+
+def _fit_masked(samples: torch.Tensor, mask: torch.Tensor, config: PriorConfig, min_samples: int = 20
+                ) -> ActuationPrior:
+    """Per-DoF fit of samples (N, D) where mask (N, D) holds (all N samples of a DoF with fewer than
+    `min_samples` there)."""
+    parts = []
+    for d in range(samples.shape[1]):
+        x = samples[mask[:, d], d] if int(mask[:, d].sum()) >= min_samples else samples[:, d]
+        parts.append(fit_prior(x[:, None], config))
+    nu = None if parts[0].family in ("gaussian", "laplace") else np.concatenate([p.nu for p in parts])
+    return ActuationPrior(parts[0].family, np.concatenate([p.mu for p in parts]),
+                          np.concatenate([p.sigma for p in parts]), nu)
 
 
 # ------------------------------------------------------------------------------------------ the terms
@@ -495,8 +542,15 @@ def physics_terms(x_pred: torch.Tensor, x_gt: torch.Tensor, contexts: list[Physi
         gravity = torch.stack([ctx.gravity for ctx in contexts])[:, None]  # (B, 1, 3)
         alpha = activity_weight(gt["wrench"], c, mass, gravity, stats.activity_scale)
         ref = gt["actuation"] if stats.act_mode == "residual" else None
-        out["l_act"] = l_act(pred["actuation"], stats.prior, c, alpha, reference=ref)
+        out["l_act"] = l_act(pred["actuation"], stats.prior, c, alpha, reference=ref, **_split(stats, gt, contexts))
     return out
+
+
+def _split(stats: PhysicsStats, gt: dict[str, torch.Tensor], contexts: Sequence[PhysicsContext]) -> dict:
+    """`l_act`'s loaded / prior_loaded arguments of a batch (B, T, K gates in gt), or none without a split."""
+    if stats.prior_loaded is None:
+        return {}
+    return {"loaded": loaded_dofs(gt["gate"], contexts), "prior_loaded": stats.prior_loaded}
 
 
 def physics_terms_loop(x_pred: torch.Tensor, x_gt: torch.Tensor, contexts: list[PhysicsContext],
@@ -515,7 +569,9 @@ def physics_terms_loop(x_pred: torch.Tensor, x_gt: torch.Tensor, contexts: list[
             c = contact_gt[b].to(torch.float64)
             alpha = activity_weight(gt["wrench"], c, ctx.mass, ctx.gravity, stats.activity_scale)
             ref = gt["actuation"] if stats.act_mode == "residual" else None
-            l_a.append(l_act(pred["actuation"], stats.prior, c, alpha, reference=ref))
+            split = {k: (v[0] if k == "loaded" else v) for k, v in _split(stats, {"gate": gt["gate"][None]},
+                                                                          [ctx]).items()}
+            l_a.append(l_act(pred["actuation"], stats.prior, c, alpha, reference=ref, **split))
     zero = x_pred.new_zeros((), dtype=torch.float64)
     return {"l_dyn": torch.stack(l_d).mean() if l_d else zero, "l_act": torch.stack(l_a).mean() if l_a else zero}
 
