@@ -138,8 +138,8 @@ class TrainConfig:
     resume: bool = _help("resume from OUT/checkpoint.pt when it exists", default=True)
     progress: bool = _help("show a progress bar", default=True)
     lambda_dyn: float = _help("weight lambda_d of L_dyn (on 256 built-in training windows the input estimates "
-                              "give L_diff 1.04, L_dyn 0.45, L_act 64: the defaults give each physics term "
-                              "0.3-0.45 of L_diff there)", default=1.0)
+                              "give L_diff 1.04, L_dyn 0.45, L_act 37: the defaults give the physics terms 0.45 "
+                              "and 0.18 of L_diff there)", default=1.0)
     lambda_act: float = _help("weight lambda_a of L_act (see lambda_dyn)", default=5e-3)
     use_dyn: bool = _help("use the dynamics loss L_dyn (loss ablation)", default=True)
     use_act: bool = _help("use the actuation loss L_act (loss ablation)", default=True)
