@@ -431,6 +431,33 @@ def prior_nll(root: Path, priors: Mapping[str, PriorConfig]) -> dict[str, float]
     return {name: float(fit_prior(train_a, pc).nll(val_a).mean()) for name, pc in priors.items()}
 
 
+def act_optimum(root: Path, estimates: Path, stats_path: Path) -> dict[str, float]:
+    """Mean over the test clips of `physics_loss.act_optimum_scores` (L_act of the truth, of the input estimates
+    and of the truth without contact forces) under the prior a run fitted (its physics_stats.npz)."""
+    import torch
+
+    from dhoi_bench.core.data.dexycb import DexYCB
+    from dhoi_bench.core.hand.mano import ManoLayer, load_mano
+    from dhoi_bench.core.physics.physics_loss import (PhysicsStats, act_optimum_scores, geometric_contact,
+                                                      make_context)
+    from dhoi_bench.core.state import trajectory_to_state
+    from dhoi_bench.core.trajectory import load_source
+    from dhoi_bench.core.world.objects import get_spec
+
+    stats = PhysicsStats.load(stats_path)
+    source = load_source(estimates)
+    layers = {s: ManoLayer(load_mano(None, s)) for s in ("right", "left")}
+    scores = []
+    for clip in DexYCB(root, "s0", "test"):
+        gt = clip.trajectory
+        ctx = make_context(layers[gt.side], gt, clip.object_mesh(), get_spec(clip.object_name).mass_kg)
+        x = trajectory_to_state(gt, as_tensor=True, dtype=torch.float64)
+        y = trajectory_to_state(source.load(gt.clip_id), as_tensor=True, dtype=torch.float64)
+        contact = geometric_contact(x, ctx) if gt.contact is None else torch.as_tensor(gt.contact)
+        scores.append(act_optimum_scores(x[None], y[None], [ctx], contact[None], stats))
+    return {k: sum(s[k] for s in scores) / len(scores) for k in scores[0]}
+
+
 def command_line(cfg: TablesConfig) -> str:
     """The command that regenerates `cfg`'s tables: the script with the options that differ from the defaults,
     less --runs and --tables-only (they only limit what one invocation trains)."""
@@ -474,6 +501,12 @@ def run(cfg: TablesConfig) -> list[Path]:
     prov = provenance(git_commit(), cfg, base, shipped["clips"], missing_runs(grid, results), len(grid))
     notes = ["The shipped checkpoint is trained by `scripts/train_default_model.py` (its own recipe and schedule); "
              f"inference: {shipped['inference_fps']:.0f} refined frames/s on this machine (features excluded)."]
+    full = next((r for r in grid if r.variants[0] == "full" and r.name in results), None)
+    if full is not None:
+        a = act_optimum(cfg.root, estimates, Path(full.config.out) / "physics_stats.npz")
+        notes.append(f"Where L_act puts its optimum (the prior run {full.name} fitted, mean over the test clips): "
+                     f"truth {a['truth']:.2f}, input estimates {a['input']:.2f}, truth without contact forces "
+                     f"{a['truth_without_contact']:.2f}.")
     md = render_markdown(sections, prov, command_line(cfg), notes)
     paths = [cfg.leaderboard / f"{NAME}.md", cfg.leaderboard / f"{NAME}.csv"]
     for path, text in zip(paths, (md, render_csv(sections, prov))):

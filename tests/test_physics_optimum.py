@@ -16,9 +16,9 @@ import torch
 
 from dhoi_bench.core.hand.mano import ManoLayer, load_mano
 from dhoi_bench.core.physics.dynamics import HandDynamics
-from dhoi_bench.core.physics.losses import activity_weight, l_act
-from dhoi_bench.core.physics.physics_loss import (batch_dynamics, clip_dynamics, dyn_group_shares, fit_physics_stats,
-                                                  geometric_contact, make_context, physics_terms, physics_terms_loop)
+from dhoi_bench.core.physics.physics_loss import (act_optimum_scores, batch_dynamics, clip_dynamics, dyn_group_shares,
+                                                  fit_physics_stats, geometric_contact, make_context, physics_terms,
+                                                  physics_terms_loop)
 from dhoi_bench.core.state import trajectory_to_state
 
 WINDOW, STRIDE = 32, 16
@@ -61,15 +61,6 @@ def fixture(tmp_path_factory):
     return clips, win, stats
 
 
-def _l_act_of(actuation, gt, win, stats):
-    c = win["contact"].double()
-    mass = torch.tensor([ctx.mass for ctx in win["ctx"]], dtype=torch.float64)
-    gravity = torch.stack([ctx.gravity for ctx in win["ctx"]])[:, None]
-    alpha = activity_weight(gt["wrench"], c, mass, gravity, stats.activity_scale)
-    ref = gt["actuation"] if stats.act_mode == "residual" else None
-    return float(l_act(actuation, stats.prior, c, alpha, reference=ref))
-
-
 def test_l_dyn_groups_share_the_loss_on_input_windows(fixture):
     _, win, stats = fixture
     shares = dyn_group_shares(win["y"], win["x"], win["ctx"], stats)
@@ -86,19 +77,19 @@ def test_l_act_truth_beats_input_and_truth_without_contact_forces(fixture):
     clips, win, stats = fixture
     gt = batch_dynamics(win["x"], win["ctx"])
     assert (gt["gate"].sum(-1)[win["contact"]] > 0).float().mean() > 0.9  # GT gates hold in GT contact frames
-    assert stats.act_forces == "truth"
-    # the input's forces through the GT gates, explaining the GT wrench (what `physics_terms` scores)
-    inp = batch_dynamics(win["y"], win["ctx"], gate=gt["gate"], forces_from=gt)
-    truth, inputs, no_contact = (_l_act_of(a, gt, win, stats) for a in (gt["actuation"], inp["actuation"], gt["tau"]))
-    print(f"L_act residual prior: truth {truth:.2f}, input {inputs:.2f}, truth without contact forces {no_contact:.2f}")
-    assert truth < inputs and truth < no_contact
-    assert no_contact > 1.0  # removing the contact forces is clearly penalised, not a rounding effect
+    assert stats.act_forces == "truth" and stats.prior_loaded is not None
+    s = act_optimum_scores(win["x"], win["y"], win["ctx"], win["contact"], stats)
+    print(f"L_act residual prior: truth {s['truth']:.2f}, input {s['input']:.2f}, truth without contact forces "
+          f"{s['truth_without_contact']:.2f}")
+    assert s["truth"] < s["input"] and s["truth"] < s["truth_without_contact"]
+    assert s["truth_without_contact"] > 1.0  # removing the contact forces is clearly penalised, not rounding
     # the paper's marginal prior (fitted on GT actuation of gated contact frames) still ranks the truth above the
     # input; it cannot be relied on against the truth without contact forces (see physics_loss's docstring)
     marginal = fit_physics_stats([c["x"] for c in clips], [c["ctx"] for c in clips], [c["contact"] for c in clips])
-    m_truth, m_input, m_nof = (_l_act_of(a, gt, win, marginal) for a in (gt["actuation"], inp["actuation"], gt["tau"]))
-    print(f"L_act marginal prior: truth {m_truth:.2f}, input {m_input:.2f}, truth without contact forces {m_nof:.2f}")
-    assert m_truth < m_input
+    m = act_optimum_scores(win["x"], win["y"], win["ctx"], win["contact"], marginal)
+    print(f"L_act marginal prior: truth {m['truth']:.2f}, input {m['input']:.2f}, truth without contact forces "
+          f"{m['truth_without_contact']:.2f}")
+    assert m["truth"] < m["input"]
 
 
 def _hand_joints(x, clips_of_windows):

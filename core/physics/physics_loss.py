@@ -587,3 +587,23 @@ def dyn_group_shares(x_pred: torch.Tensor, x_gt: torch.Tensor, contexts: list[Ph
                                 penalty, balance)  # type: ignore[arg-type]
         per_group = terms.reshape(-1, terms.shape[-1]).mean(0)
         return per_group / per_group.sum()
+
+
+def act_optimum_scores(x_gt: torch.Tensor, y: torch.Tensor, contexts: list[PhysicsContext], contact_gt: torch.Tensor,
+                       stats: PhysicsStats) -> dict[str, float]:
+    """L_act of the truth, of the input y and of the truth with its contact forces removed (a = tau), windows
+    x_gt, y (B, T, D) with GT contact (B, T): where the prior puts its optimum (issue: truth < input and truth <
+    truth without contact). The input's forces go through the GT gates, explaining the wrench `stats.act_forces`
+    names, as `physics_terms` scores a prediction."""
+    with torch.no_grad():
+        gt = batch_dynamics(x_gt, contexts)
+        inp = batch_dynamics(y, contexts, gate=gt["gate"], forces_from=gt if stats.act_forces == "truth" else None)
+        c = contact_gt.to(torch.float64)
+        mass = torch.tensor([ctx.mass for ctx in contexts], dtype=torch.float64)
+        gravity = torch.stack([ctx.gravity for ctx in contexts])[:, None]
+        alpha = activity_weight(gt["wrench"], c, mass, gravity, stats.activity_scale)
+        ref = gt["actuation"] if stats.act_mode == "residual" else None
+        split = _split(stats, gt, contexts)
+        score = lambda a: float(l_act(a, stats.prior, c, alpha, reference=ref, **split))  # noqa: E731
+        return {"truth": score(gt["actuation"]), "input": score(inp["actuation"]),
+                "truth_without_contact": score(gt["tau"])}
