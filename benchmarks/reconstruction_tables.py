@@ -438,8 +438,8 @@ def act_optimum(root: Path, estimates: Path, stats_path: Path) -> dict[str, floa
 
     from dhoi_bench.core.data.dexycb import DexYCB
     from dhoi_bench.core.hand.mano import ManoLayer, load_mano
-    from dhoi_bench.core.physics.physics_loss import (PhysicsStats, act_optimum_scores, geometric_contact,
-                                                      make_context)
+    from dhoi_bench.core.physics.physics_loss import act_optimum_scores, geometric_contact, make_context
+    from dhoi_bench.core.physics.physics_stats import PhysicsStats
     from dhoi_bench.core.state import trajectory_to_state
     from dhoi_bench.core.trajectory import load_source
     from dhoi_bench.core.world.objects import get_spec

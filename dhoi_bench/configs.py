@@ -148,7 +148,7 @@ class TrainConfig:
     prior_nu: float = _help("nu of the student_t_fixed_nu prior", default=4.0)
     act_prior_split: bool = _help(
         "fit the residual actuation prior separately on DoFs a gated contact force acts through and on the others "
-        "(see fit_physics_stats in core/physics/physics_loss.py)", default=True)
+        "(see fit_physics_stats in core/physics/physics_stats.py)", default=True)
     act_forces: Literal["truth", "prediction"] = _help(
         "the contact forces of L_act explain the ground-truth object wrench (about the GT centre of mass) or the "
         "prediction's own (the paper's literal form; ablation); see core/physics/physics_loss.py", default="truth")

@@ -59,7 +59,8 @@ def build_physics(cfg: TrainConfig, pairs, clips):
 
     from dhoi_bench.core.hand.mano import ManoLayer, load_mano
     from dhoi_bench.core.world.objects import get_spec
-    from dhoi_bench.core.physics.physics_loss import fit_physics_stats, geometric_contact, make_context
+    from dhoi_bench.core.physics.physics_loss import geometric_contact, make_context
+    from dhoi_bench.core.physics.physics_stats import fit_physics_stats
     from dhoi_bench.core.physics.prior import PriorConfig
     from dhoi_bench.core.state import trajectory_to_state
     from dhoi_bench.core.model.train import make_physics_fn

@@ -7,7 +7,8 @@ import torch
 
 from dhoi_bench.core.hand.mano import ManoLayer, load_mano
 from dhoi_bench.core.world.objects import get_spec, load_object
-from dhoi_bench.core.physics.physics_loss import clip_dynamics, fit_physics_stats, make_context, physics_terms
+from dhoi_bench.core.physics.physics_loss import clip_dynamics, make_context, physics_terms
+from dhoi_bench.core.physics.physics_stats import fit_physics_stats
 from dhoi_bench.core.state import trajectory_to_state
 from dhoi_bench.core.world.synth import SynthConfig, make_camera_rig, make_sequence, sequence_to_trajectory
 
@@ -72,7 +73,7 @@ def test_cached_gt_dynamics_give_the_same_losses(batch):
 
 
 def test_residual_stats_from_estimates_and_old_stats_files(batch, tmp_path):
-    from dhoi_bench.core.physics.physics_loss import PhysicsStats
+    from dhoi_bench.core.physics.physics_stats import PhysicsStats
 
     trajs, ctxs, x, contact = batch
     est = x + 0.005 * torch.randn(x.shape, generator=torch.Generator().manual_seed(1), dtype=x.dtype)

@@ -17,8 +17,8 @@ import torch
 from dhoi_bench.core.hand.mano import ManoLayer, load_mano
 from dhoi_bench.core.physics.dynamics import HandDynamics
 from dhoi_bench.core.physics.physics_loss import (act_optimum_scores, batch_dynamics, clip_dynamics, dyn_group_shares,
-                                                  fit_physics_stats, geometric_contact, make_context, physics_terms,
-                                                  physics_terms_loop)
+                                                  geometric_contact, make_context, physics_terms, physics_terms_loop)
+from dhoi_bench.core.physics.physics_stats import fit_physics_stats
 from dhoi_bench.core.state import trajectory_to_state
 
 WINDOW, STRIDE = 32, 16
@@ -205,7 +205,7 @@ def test_batched_terms_gradcheck(fixture):
 
 
 def test_stats_roundtrip(fixture, tmp_path):
-    from dhoi_bench.core.physics.physics_loss import PhysicsStats
+    from dhoi_bench.core.physics.physics_stats import PhysicsStats
 
     _, win, stats = fixture
     path = stats.save(tmp_path / "physics_stats.npz")

@@ -18,8 +18,8 @@ they let a prediction switch contact forces off by moving the fingers away. Pull
 the unilateral active set is discontinuous in the prediction, and on kinematically attached grasps whose gated
 anchors cannot push the wrench it produces forces of tens of newtons.
 
-The terms (`physics_terms`; statistics in `PhysicsStats`, fitted by `fit_physics_stats` on training clips and
-their input estimates y):
+The terms (`physics_terms`; statistics in `physics_stats.PhysicsStats`, fitted by `fit_physics_stats` on training
+clips and their input estimates y):
 - L_dyn = mean_t 1/4 sum_g mean_{d in g} rho(e_{t,d}), e = [(tau_pred - tau_gt) / s_tau, (w_pred - w_gt) / s_w],
   over the groups hand translation, hand rotations, object force, object torque (`losses.l_dyn`, Charbonnier rho);
   s = `losses.robust_scale` of the input errors tau(y) - tau(gt), w(y) - w(gt), so each coordinate, and each group,
@@ -45,9 +45,8 @@ their input estimates y):
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
-from pathlib import Path
-from typing import Literal, NamedTuple, Sequence
+from dataclasses import dataclass
+from typing import NamedTuple, Protocol, Sequence
 
 import numpy as np
 import torch
@@ -55,23 +54,31 @@ import torch
 from dhoi_bench.core.physics.contact import (active_actuation, anchor_surface_query, contact_gate, grasp_map,
                                              infer_contact_forces, pose_points)
 from dhoi_bench.core.physics.dynamics import HandDynamics, rnea_kernel
-from dhoi_bench.core.files import read_npz
-from dhoi_bench.core.errors import FormatError, MissingFileError, ShapeError, ValidationError
+from dhoi_bench.core.errors import ShapeError, ValidationError
 from dhoi_bench.core.physics.kinematics import finite_differences, generalized_coordinates
-from dhoi_bench.core.physics.losses import (activity_weight, coordinate_scale, dyn_group_terms, l_act, l_dyn,
-                                            robust_scale)
+from dhoi_bench.core.physics.losses import activity_weight, dyn_group_terms, l_act, l_dyn
 from dhoi_bench.core.physics.object_dynamics import mass_properties, object_wrench
-from dhoi_bench.core.physics.prior import ActuationPrior, PriorConfig, fit_prior
 from dhoi_bench.core.rotations import so3_log
+from dhoi_bench.core.physics.prior import ActuationPrior
 from dhoi_bench.core.state import state_to_rotations
-from dhoi_bench.core.trajectory import atomic_write_bytes
 
 CONTACT_THRESHOLD_M = 0.01  # an anchor closer than this to the (GT) object surface may push on it
 PUSH_ONLY = False           # unilateral contact forces (see the module docstring)
-ActMode = Literal["residual", "marginal"]
-ACT_MODES: tuple[str, ...] = ("residual", "marginal")
-ActForces = Literal["truth", "prediction"]
-ACT_FORCES: tuple[str, ...] = ("truth", "prediction")
+
+
+class StatsLike(Protocol):
+    """What the terms read of `dhoi_bench.core.physics.physics_stats.PhysicsStats` (that module builds on this one,
+    so the type is restated here rather than imported)."""
+
+    tau_scale: torch.Tensor
+    w_scale: torch.Tensor
+    prior: ActuationPrior
+    prior_loaded: ActuationPrior | None
+    act_mode: str
+    act_forces: str
+
+    @property
+    def activity_scale(self) -> torch.Tensor: ...
 
 
 @dataclass
@@ -384,139 +391,13 @@ def batch_dynamics(x: torch.Tensor, contexts: Sequence[PhysicsContext], gate: to
     return out
 
 
-# ------------------------------------------------------------------------------------------ statistics
-@dataclass(frozen=True)
-class PhysicsStats:
-    """Training-set statistics: L_dyn scales of tau (51,) and wrench (6,), the actuation prior, the GT wrench
-    spread (6,) of the activity weight (None: w_scale), which actuation prior it is (`ACT_MODES`), and which
-    wrench the contact forces of L_act explain (`ACT_FORCES`; the prior was fitted on actuations made so)."""
-
-    tau_scale: torch.Tensor
-    w_scale: torch.Tensor
-    prior: ActuationPrior
-    w_spread: torch.Tensor | None = None
-    act_mode: ActMode = "marginal"
-    act_forces: ActForces = "prediction"
-    prior_loaded: ActuationPrior | None = None  # residual prior of loaded DoFs (`loaded_dofs`); `prior` the rest
-
-    def __post_init__(self) -> None:
-        if self.act_mode not in ACT_MODES:
-            raise ValidationError(f"PhysicsStats.act_mode: got {self.act_mode!r}, expected one of {ACT_MODES}")
-        if self.act_forces not in ACT_FORCES:
-            raise ValidationError(f"PhysicsStats.act_forces: got {self.act_forces!r}, expected one of {ACT_FORCES}")
-
-    @property
-    def activity_scale(self) -> torch.Tensor:
-        return self.w_scale if self.w_spread is None else self.w_spread
-
-    def save(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        prior_path = path.with_suffix(".prior.npz")
-        self.prior.save(prior_path)
-        arrays = {"tau_scale": self.tau_scale.numpy(), "w_scale": self.w_scale.numpy(),
-                  "act_mode": np.array(self.act_mode), "act_forces": np.array(self.act_forces)}
-        if self.w_spread is not None:
-            arrays["w_spread"] = self.w_spread.numpy()
-        if self.prior_loaded is not None:
-            self.prior_loaded.save(path.with_suffix(".prior_loaded.npz"))
-        atomic_write_bytes(path, lambda f: np.savez(f, **arrays))
-        return path
-
-    @classmethod
-    def load(cls, path: str | Path) -> "PhysicsStats":
-        path = Path(path)
-        if not path.is_file():
-            raise MissingFileError(f"physics statistics not found: {path} (fit them with fit_physics_stats)")
-        try:
-            with read_npz(path, "physics statistics") as z:
-                tau, w = torch.as_tensor(z["tau_scale"]), torch.as_tensor(z["w_scale"])
-                spread = torch.as_tensor(z["w_spread"]) if "w_spread" in z.files else None
-                mode = str(z["act_mode"]) if "act_mode" in z.files else "marginal"
-                forces = str(z["act_forces"]) if "act_forces" in z.files else "prediction"  # older statistics
-        except (KeyError, ValueError, OSError) as exc:
-            raise FormatError(f"{path}: malformed physics statistics ({exc})") from exc
-        loaded = path.with_suffix(".prior_loaded.npz")
-        return cls(tau, w, ActuationPrior.load(path.with_suffix(".prior.npz")), spread, mode,  # type: ignore[arg-type]
-                   forces, ActuationPrior.load(loaded) if loaded.is_file() else None)  # type: ignore[arg-type]
-
-
-def fit_physics_stats(states: list[torch.Tensor], contexts: list[PhysicsContext], contacts: list[torch.Tensor],
-                      prior_config: PriorConfig = PriorConfig(),
-                      estimates: list[torch.Tensor] | None = None, act_forces: ActForces = "truth",
-                      split_loaded: bool = True) -> PhysicsStats:
-    """Statistics from GT training clips `states[i]` (T_i, D) with contexts and GT contact (T_i,), and optionally
-    an input estimate `estimates[i]` of each (the lists may repeat a clip, once per estimate draw).
-
-    With estimates ("residual"): tau_scale, w_scale = `robust_scale` of the input errors over all frames; the prior
-    (location 0) is fitted on the actuation residuals a(y) - a(gt) of GT contact frames, both with the GT gates.
-    Without ("marginal"): the scales are the GT spreads (`coordinate_scale`) and the prior is the paper's, fitted
-    on GT actuation in GT contact frames with at least one gated anchor (all frames when fewer than 10).
-    act_forces: the contact forces of the input's actuation explain the GT wrench about the GT centre of mass
-    ("truth", the default) or the input's own ("prediction"); `physics_terms` then scores predictions the same way.
-    The marginal prior scores GT actuation only, where both are the same.
-    split_loaded (residual prior): fit one prior on the residuals of DoFs a gated anchor's force acts through
-    (`loaded_dofs`) and one on the others. Their residuals differ by two orders of magnitude (median |r| 7.6e-3
-    against 7.2e-5 N m at the middle finger's distal joint, input estimates of the built-in test clips), so one
-    prior fitted on both is a very heavy-tailed mixture (nu 0.25-0.4 there) whose loaded entries carry 99 % of
-    L_act, in its log regime."""
-    if act_forces not in ACT_FORCES:
-        raise ValidationError(f"fit_physics_stats: act_forces {act_forces!r}, expected one of {ACT_FORCES}")
-    if not (len(states) == len(contexts) == len(contacts)) or (estimates is not None and len(estimates) != len(states)):
-        raise ValidationError(f"fit_physics_stats: {len(states)} states, {len(contexts)} contexts, {len(contacts)} "
-                              f"contacts, {None if estimates is None else len(estimates)} estimates must match")
-    with torch.no_grad():
-        memo: dict[tuple[int, int], dict[str, torch.Tensor]] = {}  # a clip repeated per estimate draw: once
-        gts = []
-        for x, ctx in zip(states, contexts):
-            if (id(x), id(ctx)) not in memo:
-                memo[(id(x), id(ctx))] = clip_dynamics(x, ctx)
-            gts.append(memo[(id(x), id(ctx))])
-        w_spread = coordinate_scale(torch.cat([g["wrench"] for g in gts]))
-        if estimates is None:
-            keep = [c.bool() & (g["gate"].sum(-1) > 0) for g, c in zip(gts, contacts)]
-            samples = torch.cat([g["actuation"][k] for g, k in zip(gts, keep)])
-            if len(samples) <= 10:
-                samples = torch.cat([g["actuation"] for g in gts])
-            tau_scale = coordinate_scale(torch.cat([g["tau"] for g in gts]))
-            return PhysicsStats(tau_scale, w_spread, fit_prior(samples, prior_config), w_spread, "marginal",
-                                act_forces)
-        ests = [clip_dynamics(y, ctx, gate=g["gate"], forces_from=g if act_forces == "truth" else None)
-                for y, ctx, g in zip(estimates, contexts, gts)]
-        tau_scale = robust_scale(torch.cat([e["tau"] - g["tau"] for e, g in zip(ests, gts)]))
-        w_scale = robust_scale(torch.cat([e["wrench"] - g["wrench"] for e, g in zip(ests, gts)]))
-        keep = [c.bool() for c in contacts]
-        if sum(int(k.sum()) for k in keep) <= 10:  # too few contact frames: every frame
-            keep = [torch.ones_like(k) for k in keep]
-        samples = torch.cat([(e["actuation"] - g["actuation"])[k] for e, g, k in zip(ests, gts, keep)])
-        config = replace(prior_config, location=0.0)
-        if not split_loaded:
-            return PhysicsStats(tau_scale, w_scale, fit_prior(samples, config), w_spread, "residual", act_forces)
-        loaded = torch.cat([loaded_dofs(g["gate"][None], [ctx])[0][k] for g, ctx, k in zip(gts, contexts, keep)])
-        free, load = _fit_masked(samples, ~loaded, config), _fit_masked(samples, loaded, config)
-    return PhysicsStats(tau_scale, w_scale, free, w_spread, "residual", act_forces, load)
-
-
-def _fit_masked(samples: torch.Tensor, mask: torch.Tensor, config: PriorConfig, min_samples: int = 20
-                ) -> ActuationPrior:
-    """Per-DoF fit of samples (N, D) where mask (N, D) holds (all N samples of a DoF with fewer than
-    `min_samples` there)."""
-    parts = []
-    for d in range(samples.shape[1]):
-        x = samples[mask[:, d], d] if int(mask[:, d].sum()) >= min_samples else samples[:, d]
-        parts.append(fit_prior(x[:, None], config))
-    nu = None if parts[0].family in ("gaussian", "laplace") else np.concatenate([p.nu for p in parts])
-    return ActuationPrior(parts[0].family, np.concatenate([p.mu for p in parts]),
-                          np.concatenate([p.sigma for p in parts]), nu)
-
-
 # ------------------------------------------------------------------------------------------ the terms
 def _stack_gt(gt_dynamics: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
     return {k: torch.stack([g[k] for g in gt_dynamics]) for k in ("tau", "wrench", "actuation", "gate", "com")}
 
 
 def physics_terms(x_pred: torch.Tensor, x_gt: torch.Tensor, contexts: list[PhysicsContext], contact_gt: torch.Tensor,
-                  stats: PhysicsStats, use_dyn: bool = True, use_act: bool = True,
+                  stats: StatsLike, use_dyn: bool = True, use_act: bool = True,
                   gt_dynamics: list[dict[str, torch.Tensor]] | None = None) -> dict[str, torch.Tensor]:
     """L_dyn and L_act of a batch (module docstring), means over frames and clips, in one batched pass.
     x_pred, x_gt (B, T, D); contact_gt (B, T) bool. `gt_dynamics`: `clip_dynamics` of each x_gt[b] computed
@@ -546,7 +427,7 @@ def physics_terms(x_pred: torch.Tensor, x_gt: torch.Tensor, contexts: list[Physi
     return out
 
 
-def _split(stats: PhysicsStats, gt: dict[str, torch.Tensor], contexts: Sequence[PhysicsContext]) -> dict:
+def _split(stats: StatsLike, gt: dict[str, torch.Tensor], contexts: Sequence[PhysicsContext]) -> dict:
     """`l_act`'s loaded / prior_loaded arguments of a batch (B, T, K gates in gt), or none without a split."""
     if stats.prior_loaded is None:
         return {}
@@ -554,7 +435,7 @@ def _split(stats: PhysicsStats, gt: dict[str, torch.Tensor], contexts: Sequence[
 
 
 def physics_terms_loop(x_pred: torch.Tensor, x_gt: torch.Tensor, contexts: list[PhysicsContext],
-                       contact_gt: torch.Tensor, stats: PhysicsStats, use_dyn: bool = True,
+                       contact_gt: torch.Tensor, stats: StatsLike, use_dyn: bool = True,
                        use_act: bool = True) -> dict[str, torch.Tensor]:
     """`physics_terms` by a loop over clips through `clip_dynamics` (the reference of the batched path)."""
     l_d, l_a = [], []
@@ -577,7 +458,7 @@ def physics_terms_loop(x_pred: torch.Tensor, x_gt: torch.Tensor, contexts: list[
 
 
 def dyn_group_shares(x_pred: torch.Tensor, x_gt: torch.Tensor, contexts: list[PhysicsContext],
-                     stats: PhysicsStats, penalty: str = "charbonnier", balance: str = "groups") -> torch.Tensor:
+                     stats: StatsLike, penalty: str = "charbonnier", balance: str = "groups") -> torch.Tensor:
     """(4,) share of each `losses.DYN_GROUPS` group in L_dyn of x_pred (B, T, D) against x_gt; sums to 1.
     penalty="squared", balance="sum" gives the shares of the paper-form loss with the same scales."""
     with torch.no_grad():
@@ -590,7 +471,7 @@ def dyn_group_shares(x_pred: torch.Tensor, x_gt: torch.Tensor, contexts: list[Ph
 
 
 def act_optimum_scores(x_gt: torch.Tensor, y: torch.Tensor, contexts: list[PhysicsContext], contact_gt: torch.Tensor,
-                       stats: PhysicsStats) -> dict[str, float]:
+                       stats: StatsLike) -> dict[str, float]:
     """L_act of the truth, of the input y and of the truth with its contact forces removed (a = tau), windows
     x_gt, y (B, T, D) with GT contact (B, T): where the prior puts its optimum (issue: truth < input and truth <
     truth without contact). The input's forces go through the GT gates, explaining the wrench `stats.act_forces`
