@@ -122,12 +122,12 @@ def test_descending_l_act_from_the_input_moves_the_hand_towards_the_truth(fixtur
     first = None
     for _ in range(60):
         loss = physics_terms(y + delta, x, ctxs, contact, stats, use_dyn=False)["l_act"]
-        first = float(loss) if first is None else first
+        first = float(loss.detach()) if first is None else first
         opt.zero_grad()
         loss.backward()
         opt.step()
     z = y + delta
-    last = float(physics_terms(z, x, ctxs, contact, stats, use_dyn=False)["l_act"])
+    last = float(physics_terms(z.detach(), x, ctxs, contact, stats, use_dyn=False)["l_act"])
     print(f"L_act descent ({act_forces} forces): L_act {first:.2f} -> {last:.2f}, hand MPJPE "
           f"{err(y) * 1e3:.2f} -> {err(z) * 1e3:.2f} mm")
     assert last < first
