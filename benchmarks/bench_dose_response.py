@@ -17,10 +17,17 @@ the clip is exactly the level (so the level is the error's size, whatever the dr
 the degraded clips' reconstruction metrics against the ground truth (hand MPJPE [mm] in the world frame, the
 hand-object offset error [mm], object ADD-S [mm], means over the clip and tasks) and open-loop replay SR@10 [%]
 (zero residual action, `--episodes` evaluation episodes as `benchmarks/bench_replay.py`) on every task, averaged
-over `--draws` independent draws. `--ppo` also trains PPO at the default budget (`dhoi-bench rl` settings) along
-the offset axis on `--ppo-tasks` with `--ppo-seeds` seeds (long: ~5 min per run on 2 cores).
+over `--draws` independent draws, with a 95 % bootstrap interval of the mean over tasks (draws resampled within
+each task, `dhoi_bench.stats.mean_over_tasks_stats`). Each axis is checked for monotonicity within the intervals:
+no level's mean above the interval's upper end of any smaller level.
 
-    .venv/bin/python benchmarks/bench_dose_response.py [--draws 2] [--episodes 20] [--ppo]
+`--ppo` also trains PPO (`dhoi-bench rl` settings, the default budget unless `--ppo-timesteps`) along the offset
+axis on `--ppo-tasks` with `--ppo-seeds` seeds (~5 min per run on a free core), `--ppo-workers` runs at a time.
+The degraded references are saved under `--ppo-out` (`refs/<task>-offset<level>mm-<content hash>.npz`) and each
+run appends its row to `--ppo-out/policy.csv` as `dhoi-bench sweep` does, so an interrupted benchmark resumes:
+finished runs are skipped, an unfinished one continues from its checkpoint.
+
+    .venv/bin/python benchmarks/bench_dose_response.py [--draws 3] [--episodes 10] [--ppo [--ppo-workers 2]]
 
 Writes `leaderboards/dose_response_synth.{md,csv,png}`.
 """
@@ -28,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import hashlib
 import dataclasses
 import io
 import tempfile
@@ -40,9 +48,11 @@ from scipy.spatial.transform import Rotation
 
 warnings.filterwarnings("ignore", message=".*reward functions were updated.*")
 
+from dhoi_bench.configs import RlConfig  # noqa: E402
 from dhoi_bench.core.files import atomic_write_bytes  # noqa: E402
 from dhoi_bench.envs.tasks import TASKS, refine_task_reference, retarget_clip, synth_clip  # noqa: E402
 from dhoi_bench.rl import evaluate_policy, git_commit  # noqa: E402
+from dhoi_bench.stats import mean_over_tasks_stats  # noqa: E402
 
 KNOT_S = 1.0
 AXES: dict[str, tuple[float, ...]] = {
@@ -105,15 +115,59 @@ def replay_sr10(task: str, ref, episodes: int, tmp: Path) -> float:
     return 100 * float(evaluate_policy(lambda obs: np.zeros(30), task, path, "residual", episodes)["sr10"])
 
 
-def ppo_sr10(task: str, ref, seed: int, tmp: Path) -> float:
-    from dhoi_bench.configs import RlConfig
-    from dhoi_bench.rl import train_policy
+def ppo_runs(task: str, level: float, ref, seeds: int, ppo_out: Path, timesteps: int = 200_000) -> list:
+    """The `dhoi-bench rl` configs of the PPO runs of one (task, offset level): the reference saved under
+    `ppo_out/refs`, named by its content so that a changed reference never reuses another's rows."""
+    digest = hashlib.sha256()
+    for name in ("robot_qpos", "robot_keypoints", "object_pose", "contact"):
+        digest.update(np.ascontiguousarray(getattr(ref, name), dtype=np.float64).tobytes())
+    digest.update(f"{ref.pregrasp_step} {ref.fps}".encode())
+    path = ppo_out / "refs" / f"{task}-offset{level:g}mm-{digest.hexdigest()[:10]}.npz"
+    if not path.is_file():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        ref.save(path)
+    return [RlConfig(task=task, source=str(path), seed=s, timesteps=timesteps, out=ppo_out / "rl",
+                     results=ppo_out / "policy.csv", progress=False) for s in range(seeds)]
 
-    path = tmp / f"{task}-ppo.npz"
-    ref.save(path)
-    row = train_policy(RlConfig(task=task, source=str(path), seed=seed, out=tmp / "rl", results=tmp / "policy.csv",
-                                progress=False))
-    return 100 * float(row["sr10"])
+
+def run_ppo(runs: list, workers: int) -> dict[str, float]:
+    """Train the runs without a row in their results file (resumable, as `dhoi-bench sweep`); {config hash: SR@10 %}
+    of all of them, read back from the results file."""
+    from dhoi_bench.results import read_results
+    from dhoi_bench.rl import config_hash, train_policy
+
+    results = runs[0].results
+    done = {r["config_hash"] for r in read_results(results).rows}
+    todo = [r for r in runs if config_hash(r) not in done]
+    print(f"PPO: {len(todo)} runs to do, {len(runs) - len(todo)} already in {results}", flush=True)
+    if workers > 1 and len(todo) > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(min(workers, len(todo)), mp_context=mp.get_context("spawn")) as pool:
+            for row in pool.map(train_policy, todo):
+                print(f"PPO: {row['task']} {Path(row['source']).name} seed {row['seed']}: SR@10 {row['sr10']:.2f}",
+                      flush=True)
+    else:
+        for run in todo:
+            train_policy(run)
+    rows = {r["config_hash"]: 100 * float(r["sr10"]) for r in read_results(results).rows}
+    return {config_hash(r): rows[config_hash(r)] for r in runs}
+
+
+def interval(per_task: list[list[float]]) -> dict[str, float]:
+    """Mean over tasks and its 95 % bootstrap interval (draws or seeds resampled within each task)."""
+    cell = mean_over_tasks_stats(per_task)
+    return {"mean": cell.mean, "ci_low": np.nan if cell.ci_low is None else cell.ci_low,
+            "ci_high": np.nan if cell.ci_high is None else cell.ci_high}
+
+
+def monotone_within_ci(rows: list[dict], key: str) -> tuple[bool, list[str]]:
+    """Whether no level's mean of `key` lies above the upper interval end of a smaller level (rows of one axis in
+    level order), and the pairs that break it."""
+    breaks = [f"{b['level']:g} > {a['level']:g}" for i, a in enumerate(rows) for b in rows[i + 1:]
+              if np.isfinite(b.get(key, np.nan)) and b[key] > a[f"{key}_ci_high"] + 1e-9]
+    return not breaks, breaks
 
 
 def plot(rows: list[dict], out: Path) -> None:
@@ -125,14 +179,21 @@ def plot(rows: list[dict], out: Path) -> None:
     except ImportError:
         print("bench_dose_response: matplotlib is not installed; no plot")
         return
-    fig, axes = plt.subplots(1, len(AXES), figsize=(4 * len(AXES), 3.2), squeeze=False)
-    for ax, axis in zip(axes[0], AXES):
+    axes_run = list(dict.fromkeys(r["axis"] for r in rows))
+    fig, axes = plt.subplots(1, len(axes_run), figsize=(4 * len(axes_run), 3.2), squeeze=False)
+    for ax, axis in zip(axes[0], axes_run):
         rs = [r for r in rows if r["axis"] == axis]
-        ax.plot([r["level"] for r in rs], [r["replay_sr10"] for r in rs], "o-", label="open-loop replay")
-        if any(np.isfinite(r.get("ppo_sr10", np.nan)) for r in rs):
-            ax.plot([r["level"] for r in rs], [r.get("ppo_sr10", np.nan) for r in rs], "s--", label="PPO")
+        lv = [r["level"] for r in rs]
+        for key, style, label in (("replay_sr10", "o-", "open-loop replay"), ("ppo_sr10", "s--", "PPO")):
+            y = np.array([r.get(key, np.nan) for r in rs])
+            if not np.isfinite(y).any():
+                continue
+            lo = np.array([r.get(f"{key}_ci_low", np.nan) for r in rs])
+            hi = np.array([r.get(f"{key}_ci_high", np.nan) for r in rs])
+            ax.plot(lv, y, style, label=label)
+            ax.fill_between(lv, lo, hi, alpha=0.2)
         ax.set_xlabel(f"{axis} error [{UNITS[axis]}]")
-        ax.set_ylabel("SR@10 [%] (mean over tasks)")
+        ax.set_ylabel("SR@10 [%] (mean over tasks, 95 % CI)")
         ax.set_ylim(-5, 105)
         ax.legend(fontsize=8)
     fig.tight_layout()
@@ -156,16 +217,24 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tasks", nargs="+", default=list(TASKS))
     ap.add_argument("--axes", nargs="+", default=list(AXES), choices=list(AXES))
-    ap.add_argument("--draws", type=int, default=2)
-    ap.add_argument("--episodes", type=int, default=20)
+    ap.add_argument("--draws", type=int, default=3, help="independent error draws per (task, level) (>= 2 for an interval)")
+    ap.add_argument("--episodes", type=int, default=10, help="replay evaluation episodes per draw")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--ppo", action="store_true", help="also train PPO along the offset axis (long)")
     ap.add_argument("--ppo-tasks", nargs="+", default=["relocate_mug", "relocate_sugar_box", "relocate_mustard_bottle",
                                                        "relocate_potted_meat_can"])
     ap.add_argument("--ppo-seeds", type=int, default=2)
     ap.add_argument("--ppo-levels", nargs="+", type=float, default=[0.0, 10.0, 20.0, 40.0])
+    ap.add_argument("--ppo-workers", type=int, default=1, help="PPO runs at a time (one core each)")
+    ap.add_argument("--ppo-timesteps", type=int, default=RlConfig().timesteps, help="PPO budget per run")
+    ap.add_argument("--ppo-out", type=Path, default=Path("runs/dose_response_ppo"),
+                    help="degraded references, run directories and the PPO results CSV (resumable)")
     ap.add_argument("--out", type=Path, default=Path("leaderboards"))
     args = ap.parse_args()
+    if min(args.draws, args.episodes, args.ppo_seeds, args.ppo_workers, args.ppo_timesteps) < 1:
+        ap.error("--draws, --episodes, --ppo-seeds, --ppo-workers and --ppo-timesteps must be >= 1")
+    if args.ppo and "offset" not in args.axes:
+        ap.error("--ppo trains along the offset axis: include offset in --axes")
 
     clips = {task: synth_clip(task) for task in args.tasks}
     layers = {side: ManoLayer(load_mano(None, side=side)).double() for side in {c.side for c in clips.values()}}
@@ -180,8 +249,8 @@ def main() -> None:
                 if level == 0 and base is not None:
                     rows.append({**base, "axis": axis})
                     continue
-                per_task = {}
-                mets, srs = [], []
+                per_task: dict[str, list[float]] = {}
+                mets = []
                 for task in args.tasks:
                     vals = []
                     for d in range(args.draws if level else 1):
@@ -189,46 +258,77 @@ def main() -> None:
                         deg = degrade(clips[task], axis, level, rng)
                         mets.append(clip_metrics(layers[deg.side], points[task], deg, clips[task]))
                         vals.append(replay_sr10(task, reference(task, deg), args.episodes, tmp))
-                    per_task[task] = float(np.mean(vals))
-                    srs.append(per_task[task])
+                    per_task[task] = vals * (args.draws if not level else 1)  # level 0: every draw is the truth
+                ci = interval(list(per_task.values()))
                 row = {"axis": axis, "level": level, **{k: float(np.mean([m[k] for m in mets])) for k in mets[0]},
-                       "replay_sr10": float(np.mean(srs)), **{f"replay_{t.removeprefix('relocate_')}": v for t, v in per_task.items()}}
-                if args.ppo and axis == "offset" and level in args.ppo_levels:
-                    sr = []
-                    for task in args.ppo_tasks:
-                        rng = np.random.default_rng([args.seed, 0, int(level * 100), list(TASKS).index(task), 0])
-                        ref = reference(task, degrade(clips[task], axis, level, rng))
-                        sr += [ppo_sr10(task, ref, s, tmp) for s in range(args.ppo_seeds)]
-                    row["ppo_sr10"] = float(np.mean(sr))
+                       "replay_sr10": ci["mean"], "replay_sr10_ci_low": ci["ci_low"], "replay_sr10_ci_high": ci["ci_high"],
+                       **{f"replay_{t.removeprefix('relocate_')}": float(np.mean(v)) for t, v in per_task.items()}}
                 if level == 0:
                     base = {k: v for k, v in row.items() if k != "axis"}
                 rows.append(row)
                 print(f"{axis:8s} {level:6.2f}  MPJPE {row['mpjpe_mm']:6.1f}  offset {row['ho_offset_mm']:6.1f}  "
-                      f"ADD-S {row['adds_mm']:6.1f}  replay SR@10 {row['replay_sr10']:5.1f}  "
-                      + " ".join(f"{v:4.0f}" for v in per_task.values()), flush=True)
+                      f"ADD-S {row['adds_mm']:6.1f}  replay SR@10 {row['replay_sr10']:5.1f} "
+                      f"[{row['replay_sr10_ci_low']:5.1f}, {row['replay_sr10_ci_high']:5.1f}]  "
+                      + " ".join(f"{np.mean(v):4.0f}" for v in per_task.values()), flush=True)
+    if args.ppo:
+        levels = [lv for lv in AXES["offset"] if lv in args.ppo_levels]
+        plan = {}
+        for level in levels:
+            for task in args.ppo_tasks:
+                rng = np.random.default_rng([args.seed, 0, int(level * 100), list(TASKS).index(task), 0])
+                plan[level, task] = ppo_runs(task, level, reference(task, degrade(synth_clip(task), "offset", level, rng)),
+                                             args.ppo_seeds, args.ppo_out, args.ppo_timesteps)
+        from dhoi_bench.rl import config_hash
+
+        sr = run_ppo([r for runs in plan.values() for r in runs], args.ppo_workers)
+        for row in rows:
+            if row["axis"] == "offset" and row["level"] in levels:
+                ci = interval([[sr[config_hash(r)] for r in plan[row["level"], t]] for t in args.ppo_tasks])
+                row.update(ppo_sr10=ci["mean"], ppo_sr10_ci_low=ci["ci_low"], ppo_sr10_ci_high=ci["ci_high"])
 
     short = [t.removeprefix("relocate_") for t in args.tasks]
+    default = ap.parse_args([])
+    ppo_flags = "" if not args.ppo else " --ppo" + "".join(
+        f" --{name.replace('_', '-')} {' '.join(map(str, v)) if isinstance(v, list) else v}"
+        for name in ("ppo_tasks", "ppo_seeds", "ppo_levels", "ppo_timesteps")
+        if (v := getattr(args, name)) != getattr(default, name))
+    if args.tasks != default.tasks:
+        ppo_flags += " --tasks " + " ".join(args.tasks)
+    fmt_ci = lambda r, k: (f"{r[k]:.1f} [{r[k + '_ci_low']:.1f}, {r[k + '_ci_high']:.1f}]"  # noqa: E731
+                           if k in r and np.isfinite(r[k + "_ci_low"]) else (f"{r[k]:.1f}" if k in r else ""))
     lines = ["# Dose-response of the downstream score (generated by `benchmarks/bench_dose_response.py`, do not edit)", "",
              f"Commit {git_commit()[:7]}; `.venv/bin/python benchmarks/bench_dose_response.py --draws {args.draws} "
-             f"--episodes {args.episodes}{' --ppo' if args.ppo else ''}"
+             f"--episodes {args.episodes}{ppo_flags}"
              f"{'' if list(args.axes) == list(AXES) else ' --axes ' + ' '.join(args.axes)}`. The ground-truth clip of "
              "each task degraded by one error at a time (see the script's docstring), retargeted, refined "
              "(`envs.refine`) and replayed open loop (zero residual, "
-             f"{args.episodes} evaluation episodes, mean of {args.draws} draws per level). Metrics against the "
-             "ground truth, means over frames and tasks [mm]; SR@10 [%].", "",
+             f"{args.episodes} evaluation episodes, {args.draws} draws per level). Metrics against the "
+             "ground truth, means over frames and tasks [mm]; SR@10 [%], mean over tasks with its 95 % bootstrap "
+             "interval (draws resampled within each task); per task the mean over draws."
+             + (f" PPO: {args.ppo_seeds} seeds on {', '.join(t.removeprefix('relocate_') for t in args.ppo_tasks)} at "
+                f"{args.ppo_timesteps} steps, interval over seeds within each task." if args.ppo else ""), "",
              "| axis | level | MPJPE | H-O offset | ADD-S | replay SR@10 (mean) | " + " | ".join(short)
              + (" | PPO SR@10 |" if args.ppo else " |"),
              "|---|---:|---:|---:|---:|---:|" + "---:|" * len(short) + ("---:|" if args.ppo else "")]
     for r in rows:
         lines.append(f"| {r['axis']} | {r['level']:g} {UNITS[r['axis']].split(' ')[0]} | {r['mpjpe_mm']:.1f} | {r['ho_offset_mm']:.1f} | "
-                     f"{r['adds_mm']:.1f} | {r['replay_sr10']:.1f} | "
+                     f"{r['adds_mm']:.1f} | {fmt_ci(r, 'replay_sr10')} | "
                      + " | ".join(f"{r[f'replay_{s}']:.0f}" for s in short)
-                     + (f" | {r['ppo_sr10']:.1f} |" if args.ppo and 'ppo_sr10' in r else (" | |" if args.ppo else " |")))
+                     + (f" | {fmt_ci(r, 'ppo_sr10')} |" if args.ppo else " |"))
+    lines += ["", "Monotone within the intervals (no level's mean above the upper end of a smaller level's interval):", ""]
+    for axis in args.axes:
+        for key, name in (("replay_sr10", "replay"), ("ppo_sr10", "PPO")):
+            rs = [r for r in rows if r["axis"] == axis and key in r]
+            if len(rs) > 1:
+                ok, breaks = monotone_within_ci(rs, key)
+                drop = rs[0][key] - rs[-1][key]
+                lines.append(f"- {axis}, {name}: {'yes' if ok else 'no (' + ', '.join(breaks) + ')'}; "
+                             f"largest level {drop:.1f} points below the truth")
     text = "\n".join(lines) + "\n"
     args.out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(args.out / "dose_response_synth.md", lambda f: f.write(text.encode()))
     buf = io.StringIO()
-    fields = sorted({k for r in rows for k in r}, key=lambda k: list(rows[0]).index(k) if k in rows[0] else 99)
+    fields = list(dict.fromkeys(k for r in rows for k in r))
     w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
     w.writeheader()
     w.writerows({k: (f"{v:.2f}" if isinstance(v, float) else v) for k, v in r.items()} for r in rows)
