@@ -152,15 +152,21 @@ def make_env(task: str, source: Path | None, action_mode: str, training: bool, r
 # ---------------------------------------------------------------------------------------------- identity
 def config_hash(cfg: RlConfig, hp: PpoSettings = PpoSettings()) -> str:
     """12 hex digits identifying what a run computes (task, source, seed, mode, budget, evaluation, PPO settings,
-    how its reference is built: the retargeting config with its pipeline version, and the refinement; and the
-    training env's version)."""
+    how its reference is built: the retargeting config with its pipeline version, and the refinement; the
+    training env's version; and, for a source other than the built-in clip, the content it is built from:
+    `envs.tasks.source_fingerprint`, the selected clip's id and file hash, so a regenerated source reruns).
+    Raises MissingFileError when the source does not exist."""
     from dhoi_bench.envs.refine import RefineConfig
     from dhoi_bench.envs.relocate import TRAINING_ENV_VERSION
+    from dhoi_bench.envs.tasks import source_fingerprint
     from dhoi_bench.retarget.reference import RetargetConfig
 
     key = {"task": cfg.task, "source": cfg.source, "seed": cfg.seed, "action_mode": cfg.action_mode,
            "timesteps": cfg.timesteps, "eval_episodes": cfg.eval_episodes, "ppo": asdict(hp),
            "reference": [RetargetConfig().hash(), asdict(RefineConfig())], "env": TRAINING_ENV_VERSION}
+    content = source_fingerprint(cfg.task, resolve_source(cfg.source))
+    if content is not None:  # absent for the built-in clip, whose rows keep their hashes
+        key["source_content"] = content
     return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
 

@@ -20,8 +20,11 @@ Reference sources (`make_task(name, source=...)`):
   slot with the object forced), world frame -> `HOITrajectory` -> `retarget_hoi_trajectory` (contacts labelled on
   the object's convex decomposition, the scene's collision geometry). Cached on disk at
   `<cache_dir>/references/<task>-<hash>.npz` (hash of the synth config, the slot and the retarget config).
-- a directory: a trajectory source (`<clip_id>.npz` HOITrajectory files + `source.json`); the first clip of the
-  task's object (or `clip_id=`) is retargeted (cached by file content hash).
+- a directory: a trajectory source (`<clip_id>.npz` HOITrajectory files + `source.json`); one clip of the task's
+  object is retargeted (cached by file content hash): `clip_id=` if given, else the held-out clip's own
+  sequence when the source has it (DexYCB clip ids `<subject_dir>_<sequence>_<camera>`, first camera), so that
+  the estimate sources of the built-in data are scored on the motion the ground-truth reference is built from;
+  otherwise (a dataset without that sequence) the first clip of the object (`source_clip`).
 - a `.npz` file: a saved `RobotReference`, used as it is.
 
 The references the suite builds (the default clip and trajectory sources) then pass the physics-aware
@@ -195,6 +198,58 @@ def _file_hash(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
 
+def held_out_clip_prefix(task: str) -> str:
+    """The clip-id prefix `<subject_dir>_<sequence>_` of the task's held-out clip in a DexYCB-layout source."""
+    from dhoi_bench.core.world.synth import sequence_names
+
+    subject_dir, name = sequence_names(*synth_test_slot(_check_task(task)))
+    return f"{subject_dir}_{name}_"
+
+
+def source_clip(task: str, path: str | Path, clip_id: str | None = None) -> str:
+    """The clip of trajectory source directory `path` that `load_reference` retargets for `task` (module
+    docstring): `clip_id`, else the held-out clip's sequence, else the first clip of the task's object.
+
+    Raises:
+        MissingFileError: `clip_id` is not in the source. ValidationError: no clip of the task's object.
+        FormatError: a clip is not a valid HOITrajectory.
+    """
+    from dhoi_bench.core.trajectory import load_source
+
+    object_name = _check_task(task)
+    src = load_source(path)
+    ids = list(src.clip_ids)
+    if clip_id is not None:
+        if clip_id not in ids:
+            raise MissingFileError(f"trajectory source {path} has no clip {clip_id!r} (it has {len(ids)} clips)")
+        ids = [clip_id]
+    prefix = held_out_clip_prefix(task)
+    for cid in sorted((c for c in ids if c.startswith(prefix))) + [c for c in ids if not c.startswith(prefix)]:
+        try:
+            traj = src.load(cid)
+        except DhoiError as exc:
+            raise FormatError(f"trajectory source {path}: clip {cid!r} is not a valid HOITrajectory ({exc})") from exc
+        if traj.object_name == object_name:
+            return cid
+    raise ValidationError(f"trajectory source {path} ({src.name}) has no clip of {object_name} for task {task!r}")
+
+
+def source_fingerprint(task: str, source: str | Path | None, clip_id: str | None = None) -> str | None:
+    """What a run's reference is built from, for its config hash: None for the built-in clip (its hash is the code's
+    version), else the content hash of the `.npz` reference file, or of the trajectory source's selected clip with
+    its id ("<clip id>:<hash>"), so that a regenerated source never reuses rows trained on the old one."""
+    if source is None:
+        return None
+    path = Path(source)
+    if path.is_file():
+        return _file_hash(path)
+    if path.is_dir():
+        cid = source_clip(task, path, clip_id)
+        return f"{cid}:{_file_hash(path / f'{cid}.npz')}"
+    raise MissingFileError(f"reference source {path} does not exist (give a RobotReference .npz, a trajectory "
+                           "source directory, or None for the built-in held-out clip)")
+
+
 def load_reference(
     task: str, source: str | Path | RobotReference | None = None, clip_id: str | None = None,
     cache_dir: str | Path | None = None, config: RetargetConfig = RetargetConfig(),
@@ -226,31 +281,19 @@ def load_reference(
         from dhoi_bench.core.trajectory import load_source
         from dhoi_bench.retarget.reference import retarget_hoi_trajectory
 
+        cid = source_clip(task, path, clip_id)
         src = load_source(path)
-        ids = src.clip_ids
-        if clip_id is not None:
-            if clip_id not in ids:
-                raise MissingFileError(f"trajectory source {path} has no clip {clip_id!r} (it has {len(ids)} clips)")
-            ids = [clip_id]
-        for cid in ids:
-            try:
-                traj = src.load(cid)
-            except DhoiError as exc:
-                raise FormatError(f"trajectory source {path}: clip {cid!r} is not a valid HOITrajectory ({exc})") from exc
-            if traj.object_name != object_name:
-                continue
-            fpath = path / f"{cid}.npz"
-            key = hashlib.sha256(f"{_file_hash(fpath)}-{config.hash()}-{json.dumps(_refine_key(refine))}".encode()).hexdigest()[:16]
-            cpath = _cache_root(cache_dir) / "references" / f"{task}-src-{key}.npz"
-            if cpath.is_file():
-                return RobotReference.load(cpath)
-            mesh = load_object(object_name)
-            ref = _refined(task, retarget_hoi_trajectory(traj, mesh, config, source=f"{src.name}:{src.method}",
-                                                         collision_parts=_collision_parts(mesh, object_name, cache_dir)),
-                           refine, cache_dir)
-            _save_atomic(ref, cpath)
-            return ref
-        raise ValidationError(f"trajectory source {path} ({src.name}) has no clip of {object_name} for task {task!r}")
+        key = hashlib.sha256(f"{_file_hash(path / f'{cid}.npz')}-{config.hash()}-{json.dumps(_refine_key(refine))}"
+                             .encode()).hexdigest()[:16]
+        cpath = _cache_root(cache_dir) / "references" / f"{task}-src-{key}.npz"
+        if cpath.is_file():
+            return RobotReference.load(cpath)
+        mesh = load_object(object_name)
+        ref = _refined(task, retarget_hoi_trajectory(src.load(cid), mesh, config, source=f"{src.name}:{src.method}",
+                                                     collision_parts=_collision_parts(mesh, object_name, cache_dir)),
+                       refine, cache_dir)
+        _save_atomic(ref, cpath)
+        return ref
     raise MissingFileError(f"reference source {path} does not exist (give a RobotReference .npz, a trajectory "
                            "source directory, or None for the built-in held-out clip)")
 
