@@ -13,8 +13,8 @@ fitted nu, all modules), with visual grounding on the cached features (`--featur
 one variant's change, for every seed of `--seeds` (`TrainConfig.seed`) and every output filter of `--filters`
 (`TrainConfig.smooth_window`: 11 = the Savitzky-Golay output filter, 0 = off). Each is scored like
 `dhoi-bench reconstruct` on one set of simulated `dexycb` val / test estimates (seed 0, written once to
-OUT/estimates). Identical configurations train once (full serves three rows): 14 configurations x 2 filters x
-3 seeds = 84 training runs by default, minutes per run on 2 cores. A "main" section scores the shipped
+OUT/estimates). Identical configurations train once (full serves three rows): 15 configurations x 2 filters x
+3 seeds = 90 training runs by default, minutes per run on 2 cores. A "main" section scores the shipped
 checkpoint (`core/assets/dynamichoi_default.pt`, `scripts/train_default_model.py`'s recipe) once; its input
 estimates and Savitzky-Golay smoothing rows (no training seed) head every table.
 
@@ -77,6 +77,7 @@ VARIANTS = (
     Variant("module", "w/o interaction", (("interaction", False),)),
     Variant("loss", "L_diff", (("use_dyn", False), ("use_act", False))),
     Variant("loss", "L_diff + L_dyn", (("use_act", False),)),
+    Variant("loss", "L_diff + L_dyn, squared penalty", (("use_act", False), ("dyn_penalty", "squared"))),
     Variant("loss", "L_diff + L_act", (("use_dyn", False),)),
     Variant("loss", "L_diff + L_act, prediction's forces", (("use_dyn", False), ("act_forces", "prediction"))),
     Variant("loss", "L_diff + L_dyn + L_act"),
@@ -189,11 +190,13 @@ def plain_config(cfg: TrainConfig) -> dict[str, Any]:
 
 def check_run_config(run: Run) -> bool:
     """Whether `run`'s directory records a TrainConfig (train_config.json); raises ValidationError when it
-    records another configuration than `run.config`."""
+    records another configuration than `run.config`. A field the record lacks (added to TrainConfig after the run
+    trained) counts as its default: a new field's default keeps the behaviour the run trained with."""
     path = Path(run.config.out) / "train_config.json"
     if not path.is_file():
         return False
-    recorded, wanted = json.loads(path.read_text()), plain_config(run.config)
+    recorded = {**plain_config(TrainConfig()), **json.loads(path.read_text())}
+    wanted = plain_config(run.config)
     diff = [k for k in sorted(set(recorded) | set(wanted)) if recorded.get(k) != wanted.get(k)]
     if diff:
         k = diff[0]

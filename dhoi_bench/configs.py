@@ -142,6 +142,9 @@ class TrainConfig:
                               "and 0.18 of L_diff there)", default=1.0)
     lambda_act: float = _help("weight lambda_a of L_act (see lambda_dyn)", default=5e-3)
     use_dyn: bool = _help("use the dynamics loss L_dyn (loss ablation)", default=True)
+    dyn_penalty: Literal["charbonnier", "squared"] = _help(
+        "L_dyn's penalty of the scaled errors: robust Charbonnier, or squared (the paper's form; ablation)",
+        default="charbonnier")
     use_act: bool = _help("use the actuation loss L_act (loss ablation)", default=True)
     prior: Literal["student_t", "student_t_fixed_nu", "gaussian", "laplace", "cauchy"] = _help(
         "actuation prior family (distribution ablation)", default="student_t")

@@ -88,7 +88,7 @@ def build_physics(cfg: TrainConfig, pairs, clips):
                               PriorConfig(family=cfg.prior, nu=cfg.prior_nu), estimates=estimates,
                               act_forces=cfg.act_forces, split_loaded=cfg.act_prior_split)
     stats.save(Path(cfg.out) / "physics_stats.npz")
-    return make_physics_fn(contexts, stats, use_dyn=use_dyn, use_act=use_act), pairs
+    return make_physics_fn(contexts, stats, use_dyn=use_dyn, use_act=use_act, dyn_penalty=cfg.dyn_penalty), pairs
 
 
 def run_training(cfg: TrainConfig) -> dict:

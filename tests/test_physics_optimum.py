@@ -181,6 +181,9 @@ def test_batched_terms_equal_the_per_clip_loop(fixture):
         # |b| = 88 deg; the likely cause, not isolated): 1.2e-8 relative measured on the regenerated built-in
         # clips (was under 1e-10 before); an indexing or masking bug gives O(1)
         assert float((gb - gl).abs().max()) <= 1e-7 * max(1.0, float(gl.abs().max()))
+        sq_b = physics_terms(x_pred, x_gt, ctxs, contact, stats, use_act=False, dyn_penalty="squared")["l_dyn"]
+        sq_l = physics_terms_loop(x_pred, x_gt, ctxs, contact, stats, use_act=False, dyn_penalty="squared")["l_dyn"]
+        assert abs(float(sq_b - sq_l)) <= 1e-10 * max(1.0, float(sq_l)) and float(sq_b) > float(batched["l_dyn"])
 
 
 def test_batched_terms_gradcheck(fixture):

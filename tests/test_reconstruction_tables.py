@@ -55,8 +55,8 @@ def test_base_is_the_shipped_recipe_with_grounding_and_physics(rt, base):
 
 def test_default_grid_is_variants_x_filters_x_seeds_with_identical_configs_trained_once(rt, base, tmp_path):
     grid = rt.run_grid(base, rt.VARIANTS, (11, 0), (0, 1, 2), tmp_path)
-    # 14 rows, of which "L_diff + L_dyn + L_act" and "Student-t, fitted nu" are the full model: 12 configs.
-    assert len(rt.VARIANTS) == 16 and len(grid) == 14 * 2 * 3
+    # 17 rows, of which "L_diff + L_dyn + L_act" and "Student-t, fitted nu" are the full model: 15 configs.
+    assert len(rt.VARIANTS) == 17 and len(grid) == 15 * 2 * 3
     assert len({r.name for r in grid}) == len(grid) and len({r.config for r in grid}) == len(grid)
     full = [r for r in grid if r.variants[0] == "full"]
     assert len(full) == 6
@@ -79,7 +79,7 @@ def test_dedup_follows_the_configs_not_the_names(rt, base, tmp_path):
     serves = {r.name: r.variants for r in grid}
     assert serves["full-sg11-seed0"] == ("full", "L_diff + L_dyn", "L_diff + L_dyn + L_act", "Student-t, fitted nu")
     assert serves["l_diff-sg11-seed0"] == ("L_diff", "L_diff + L_act")
-    assert len(grid) == 12  # "prediction's forces" differs from L_diff in act_forces, unused without L_act
+    assert len(grid) == 13  # "prediction's forces" differs from L_diff in act_forces, unused without L_act
 
 
 def test_runs_option_selects_the_runs_serving_the_variants(rt, base, tmp_path):
@@ -122,6 +122,12 @@ def test_a_run_directory_of_another_configuration_is_refused(rt, base, tmp_path)
     other = replace(run, config=replace(run.config, steps=500))
     with pytest.raises(ValidationError, match="trained with steps=600, this grid asks steps=500"):
         rt.check_run_config(other)
+    # A record from before a field existed reads that field as its default, and only as its default.
+    old = {k: v for k, v in rt.plain_config(run.config).items() if k != "dyn_penalty"}
+    (tmp_path / run.name / "train_config.json").write_text(json.dumps(old))
+    assert rt.check_run_config(run)
+    with pytest.raises(ValidationError, match="trained with dyn_penalty='charbonnier', this grid asks dyn_penalty='squared'"):
+        rt.check_run_config(replace(run, config=replace(run.config, dyn_penalty="squared")))
 
 
 # --------------------------------------------------------------------------------------------- aggregation
@@ -188,7 +194,7 @@ def test_tables_mark_missing_runs(rt, base, tmp_path):
                        "w_o_interaction-sg11-seed2"]
     prov = rt.provenance("0123456789abcdef", cfg, base, 48, missing, len(grid))
     assert "commit 0123456" in prov and "600 steps" in prov and "seeds 0, 1, 2" in prov and "(48 clips)" in prov
-    assert f"PARTIAL: 4 of 84 runs missing ({', '.join(missing)})" in prov
+    assert f"PARTIAL: 4 of 90 runs missing ({', '.join(missing)})" in prov
     assert "all 72 runs finished" in rt.provenance("abc", cfg, base, 48, [], 72)
     md = rt.render_markdown(sections, prov, rt.command_line(cfg))
     on = _rows(md, "Modules, output filter on (Savitzky-Golay, window 11)")

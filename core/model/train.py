@@ -167,9 +167,9 @@ def diffusion_loss(x_pred: torch.Tensor, x_gt: torch.Tensor, scale: torch.Tensor
 
 
 def make_physics_fn(contexts: Sequence[Any], stats: Any, use_dyn: bool = True, use_act: bool = True,
-                    terms: Callable | None = None) -> PhysicsFn:
+                    terms: Callable | None = None, dyn_penalty: str = "charbonnier") -> PhysicsFn:
     """Adapter from `dhoi_bench.core.physics.physics_loss.physics_terms(x_pred, x_gt, contexts, contact_gt, stats,
-    use_dyn, use_act)` to a `PhysicsFn`: `contexts[i]` is the PhysicsContext of `WindowDataset.pairs[i]`.
+    use_dyn, use_act, dyn_penalty=)` to a `PhysicsFn`: `contexts[i]` is the PhysicsContext of `WindowDataset.pairs[i]`.
     Physics is evaluated in float64 (the dynamics' precision) and returned in the prediction's dtype. The GT
     dynamics of each window (clip, start) are computed once and kept (a window's GT never changes): about a
     fifth of a physics step saved."""
@@ -193,7 +193,7 @@ def make_physics_fn(contexts: Sequence[Any], stats: Any, use_dyn: bool = True, u
             starts = [int(s) for s in batch["start"]]
             kw["gt_dynamics"] = [gt_of(x_gt[b].double(), c, s, ctx[b]) for b, (c, s) in enumerate(zip(ids, starts))]
         out = terms(x_pred.double(), x_gt.double(), ctx, batch["contact"], stats, use_dyn=use_dyn, use_act=use_act,
-                    **kw)
+                    dyn_penalty=dyn_penalty, **kw)
         return {k: v.to(x_pred.dtype) for k, v in out.items()}
     return fn
 

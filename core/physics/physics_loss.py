@@ -398,11 +398,13 @@ def _stack_gt(gt_dynamics: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch
 
 def physics_terms(x_pred: torch.Tensor, x_gt: torch.Tensor, contexts: list[PhysicsContext], contact_gt: torch.Tensor,
                   stats: StatsLike, use_dyn: bool = True, use_act: bool = True,
-                  gt_dynamics: list[dict[str, torch.Tensor]] | None = None) -> dict[str, torch.Tensor]:
+                  gt_dynamics: list[dict[str, torch.Tensor]] | None = None,
+                  dyn_penalty: str = "charbonnier") -> dict[str, torch.Tensor]:
     """L_dyn and L_act of a batch (module docstring), means over frames and clips, in one batched pass.
     x_pred, x_gt (B, T, D); contact_gt (B, T) bool. `gt_dynamics`: `clip_dynamics` of each x_gt[b] computed
     before (a training window's GT never changes, see `dhoi_bench.core.model.train.make_physics_fn`); None =
-    computed here. Equal to `physics_terms_loop` (the per-clip reference) to rounding."""
+    computed here. `dyn_penalty`: L_dyn's penalty, "charbonnier" (trained form) or "squared" (ablation).
+    Equal to `physics_terms_loop` (the per-clip reference) to rounding."""
     zero = x_pred.new_zeros((), dtype=torch.float64)
     if not (use_dyn or use_act):
         return {"l_dyn": zero, "l_act": zero}
@@ -416,7 +418,7 @@ def physics_terms(x_pred: torch.Tensor, x_gt: torch.Tensor, contexts: list[Physi
     out = {"l_dyn": zero, "l_act": zero}
     if use_dyn:
         out["l_dyn"] = l_dyn(pred["tau"], gt["tau"], pred["wrench"], gt["wrench"], stats.tau_scale, stats.w_scale,
-                             penalty="charbonnier", balance="groups")
+                             penalty=dyn_penalty, balance="groups")  # type: ignore[arg-type]
     if use_act:
         c = contact_gt.to(torch.float64)
         mass = torch.tensor([ctx.mass for ctx in contexts], dtype=torch.float64)
@@ -436,7 +438,7 @@ def _split(stats: StatsLike, gt: dict[str, torch.Tensor], contexts: Sequence[Phy
 
 def physics_terms_loop(x_pred: torch.Tensor, x_gt: torch.Tensor, contexts: list[PhysicsContext],
                        contact_gt: torch.Tensor, stats: StatsLike, use_dyn: bool = True,
-                       use_act: bool = True) -> dict[str, torch.Tensor]:
+                       use_act: bool = True, dyn_penalty: str = "charbonnier") -> dict[str, torch.Tensor]:
     """`physics_terms` by a loop over clips through `clip_dynamics` (the reference of the batched path)."""
     l_d, l_a = [], []
     for b, ctx in enumerate(contexts):
@@ -445,7 +447,7 @@ def physics_terms_loop(x_pred: torch.Tensor, x_gt: torch.Tensor, contexts: list[
         pred = clip_dynamics(x_pred[b], ctx, gate=gt["gate"], forces_from=gt if stats.act_forces == "truth" else None)
         if use_dyn:
             l_d.append(l_dyn(pred["tau"], gt["tau"], pred["wrench"], gt["wrench"], stats.tau_scale, stats.w_scale,
-                             penalty="charbonnier", balance="groups"))
+                             penalty=dyn_penalty, balance="groups"))  # type: ignore[arg-type]
         if use_act:
             c = contact_gt[b].to(torch.float64)
             alpha = activity_weight(gt["wrench"], c, ctx.mass, ctx.gravity, stats.activity_scale)
