@@ -158,12 +158,12 @@ def config_hash(cfg: RlConfig, hp: PpoSettings = PpoSettings()) -> str:
     Raises MissingFileError when the source does not exist."""
     from dhoi_bench.envs.refine import RefineConfig
     from dhoi_bench.envs.relocate import TRAINING_ENV_VERSION
-    from dhoi_bench.envs.tasks import source_fingerprint
+    from dhoi_bench.envs.tasks import refine_key, source_fingerprint
     from dhoi_bench.retarget.reference import RetargetConfig
 
     key = {"task": cfg.task, "source": cfg.source, "seed": cfg.seed, "action_mode": cfg.action_mode,
            "timesteps": cfg.timesteps, "eval_episodes": cfg.eval_episodes, "ppo": asdict(hp),
-           "reference": [RetargetConfig().hash(), asdict(RefineConfig())], "env": TRAINING_ENV_VERSION}
+           "reference": [RetargetConfig().hash(), refine_key(RefineConfig())], "env": TRAINING_ENV_VERSION}
     content = source_fingerprint(cfg.task, resolve_source(cfg.source))
     if content is not None:  # absent for the built-in clip, whose rows keep their hashes
         key["source_content"] = content

@@ -40,6 +40,11 @@ import dhoi_bench.retarget.constants as C
 REFINE_SEED = 3_000_000
 #: The shifted joints: the arm's translations.
 SHIFT_JOINTS: tuple[str, ...] = C.ARM_JOINTS[:3]
+#: Version of what the refinement computes, in every cached reference's key and every rl config hash (with
+#: `RefineConfig`): bump it with any change to its result. 2: the fingers-only penetration limit and the
+#: rejection of unrealizable candidates (commit 7a60a50), whose references were cached and trained on under the
+#: old key until this version existed.
+REFINE_VERSION = 2
 
 
 @dataclass(frozen=True)

@@ -163,7 +163,7 @@ def synth_reference(task: str, cache_dir: str | Path | None = None, config: Reta
     cfg = SynthConfig()
     subject, index = synth_test_slot(object_name)
     key = hashlib.sha256(json.dumps([asdict(cfg), subject, index, object_name, config.hash(), SYNTH_REFERENCE_VERSION,
-                                     _refine_key(refine)], default=str).encode()).hexdigest()[:16]
+                                     refine_key(refine)], default=str).encode()).hexdigest()[:16]
     path = _cache_root(cache_dir) / "references" / f"{task}-{key}.npz"
     if path.is_file():
         return RobotReference.load(path)
@@ -172,8 +172,12 @@ def synth_reference(task: str, cache_dir: str | Path | None = None, config: Reta
     return ref
 
 
-def _refine_key(refine: RefineConfig | None):
-    return None if refine is None else asdict(refine)
+def refine_key(refine: RefineConfig | None):
+    """What a reference's refinement contributes to cache keys and rl config hashes: None, or the config with
+    `envs.refine.REFINE_VERSION`."""
+    from dhoi_bench.envs.refine import REFINE_VERSION
+
+    return None if refine is None else {**asdict(refine), "version": REFINE_VERSION}
 
 
 def _refined(task: str, ref: RobotReference, refine: RefineConfig | None, cache_dir) -> RobotReference:
@@ -283,7 +287,7 @@ def load_reference(
 
         cid = source_clip(task, path, clip_id)
         src = load_source(path)
-        key = hashlib.sha256(f"{_file_hash(path / f'{cid}.npz')}-{config.hash()}-{json.dumps(_refine_key(refine))}"
+        key = hashlib.sha256(f"{_file_hash(path / f'{cid}.npz')}-{config.hash()}-{json.dumps(refine_key(refine))}"
                              .encode()).hexdigest()[:16]
         cpath = _cache_root(cache_dir) / "references" / f"{task}-src-{key}.npz"
         if cpath.is_file():

@@ -1,5 +1,6 @@
-"""Which clip of a trajectory source a task is built from (`envs.tasks.source_clip`), and the content
-fingerprint that puts it into a run's config hash (`envs.tasks.source_fingerprint`, `rl.config_hash`).
+"""What a run's reference is: which clip of a trajectory source a task is built from (`envs.tasks.source_clip`),
+the content fingerprint that puts it into a run's config hash (`envs.tasks.source_fingerprint`,
+`rl.config_hash`), and the refinement version in cache keys and config hashes (`envs.tasks.refine_key`).
 
 The estimate sources of the built-in data must be scored on the same motion as the ground-truth reference (the
 task's held-out clip); a source regenerated with other content must not reuse the rows of the old one.
@@ -74,3 +75,15 @@ def test_a_regenerated_source_gets_a_new_config_hash(tmp_path):
     assert config_hash(cfg) != h
     with pytest.raises(MissingFileError):
         config_hash(RlConfig(task=TASK, source=str(tmp_path / "missing"), progress=False))
+
+
+def test_the_refinement_version_enters_cache_keys_and_config_hashes(monkeypatch):
+    import dhoi_bench.envs.refine as refine
+    from dhoi_bench.envs.refine import RefineConfig
+    from dhoi_bench.envs.tasks import refine_key
+
+    cfg = RlConfig(task=TASK, source="gt", progress=False)
+    h, key = config_hash(cfg), refine_key(RefineConfig())
+    assert key["version"] == refine.REFINE_VERSION and refine_key(None) is None
+    monkeypatch.setattr(refine, "REFINE_VERSION", refine.REFINE_VERSION + 1)
+    assert refine_key(RefineConfig()) != key and config_hash(cfg) != h
