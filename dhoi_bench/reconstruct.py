@@ -155,7 +155,7 @@ def _data(cfg: ReconstructConfig) -> _Data:
 
 def _feature_dir(cfg: ReconstructConfig, ckpt: Path) -> Path | None:
     """The feature cache a checkpoint trained with visual grounding needs (None for one trained without)."""
-    from dhoi_bench.core.model.train import load_checkpoint
+    from dhoi_bench.core.model.checkpoint import load_checkpoint
 
     ck = load_checkpoint(ckpt)
     if not (ck["model_config"].get("grounding") and (ck.get("config") or {}).get("features")):
@@ -234,7 +234,8 @@ def reconstruct(cfg: ReconstructConfig) -> dict:
     from dhoi_bench.core.inputs.features import find_features, load_features
     from dhoi_bench.core.hand.mano import ManoLayer, load_mano
     from dhoi_bench.core.world.objects import keypoints
-    from dhoi_bench.core.model.train import ClipCond, load_model, refine_clip
+    from dhoi_bench.core.model.checkpoint import load_model
+    from dhoi_bench.core.model.train import ClipCond, refine_clip
 
     ckpt = _checkpoint_path(cfg)
     if not ckpt.is_file():

@@ -23,7 +23,8 @@ import torch
 
 from dhoi_bench.training import run_training as train
 from dhoi_bench.configs import TrainConfig
-from dhoi_bench.core.model.train import CKPT_NAME, load_checkpoint
+from dhoi_bench.core.model.checkpoint import load_checkpoint
+from dhoi_bench.core.model.train import CKPT_NAME
 from dhoi_bench.core.trajectory import atomic_write_bytes
 
 ASSET = Path(__file__).resolve().parents[1] / "core" / "assets" / "dynamichoi_default.pt"

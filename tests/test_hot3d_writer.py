@@ -184,7 +184,7 @@ def test_estimates_are_in_the_moving_camera_frame(written):
 def test_data_synth_egocentric_then_reconstruct_hot3d(tmp_path, capsys):
     from dhoi_bench.core.model.diffusion import DiffusionConfig
     from dhoi_bench.core.model.network import ModelConfig, RefinementNet
-    from dhoi_bench.core.model.train import save_checkpoint
+    from dhoi_bench.core.model.checkpoint import save_checkpoint
 
     from pathlib import Path
 

@@ -77,7 +77,7 @@ def test_shipped_checkpoint_grounds_on_the_default_encoder():
     features (so `make demo` caches those), and its config names no machine-specific path."""
     from dhoi_bench.reconstruct import default_checkpoint
     from dhoi_bench.core.inputs.default_encoder import DefaultEncoder
-    from dhoi_bench.core.model.train import load_checkpoint
+    from dhoi_bench.core.model.checkpoint import load_checkpoint
 
     ck = load_checkpoint(default_checkpoint())
     assert "optimizer" not in ck and ck["step"] == ck["config"]["steps"]

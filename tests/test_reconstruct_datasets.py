@@ -41,7 +41,7 @@ def checkpoint(tmp_path_factory):
     """An untrained tiny refinement network without visual grounding (reconstruct needs no feature cache)."""
     from dhoi_bench.core.model.diffusion import DiffusionConfig
     from dhoi_bench.core.model.network import ModelConfig, RefinementNet
-    from dhoi_bench.core.model.train import save_checkpoint
+    from dhoi_bench.core.model.checkpoint import save_checkpoint
 
     torch.manual_seed(0)
     mc = ModelConfig(grounding=False, width=16, layers=1, heads=2, hand_verts=16)

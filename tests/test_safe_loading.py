@@ -27,7 +27,7 @@ from dhoi_bench.core.errors import FormatError
 from dhoi_bench.core.hand.mano import export_mano_pickle, load_mano
 from dhoi_bench.core.inputs.default_encoder import DefaultEncoder
 from dhoi_bench.core.inputs.features import Dinov2Encoder
-from dhoi_bench.core.model.train import load_checkpoint
+from dhoi_bench.core.model.checkpoint import load_checkpoint
 
 ASSETS = Path(__file__).resolve().parents[1] / "core" / "assets"
 

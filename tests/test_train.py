@@ -25,9 +25,9 @@ from dhoi_bench.core.model.diffusion import Diffusion, DiffusionConfig
 from dhoi_bench.core.errors import ShapeError, ValidationError
 from dhoi_bench.core.model.network import ModelConfig, RefinementNet
 from dhoi_bench.core.state import state_scale, trajectory_to_state
+from dhoi_bench.core.model.checkpoint import load_checkpoint, load_model, restore_rng, save_checkpoint
 from dhoi_bench.core.model.train import (CKPT_NAME, LOG_NAME, NONFINITE_NAME, ClipCond, ClipPair, WindowDataset,
-                                         _restore_rng, batch_cond, collate, diffusion_loss, load_checkpoint, load_model,
-                                         refine_clip, save_checkpoint, train, window_starts)
+                                         batch_cond, collate, diffusion_loss, refine_clip, train, window_starts)
 from dhoi_bench.core.trajectory import HOITrajectory
 
 KP = np.array([[x, y, z] for x in (-0.04, 0.04) for y in (-0.04, 0.04) for z in (-0.06, 0.06)] + [[0, 0, 0]])
@@ -221,7 +221,7 @@ def test_checkpoint_is_weights_only_and_restores_rng_exactly(tmp_path):
     assert torch.serialization.get_unsafe_globals_in_checkpoint(path) == []  # plain torch weights_only reads it
     expected = _draws()
     ck = load_checkpoint(path)
-    _restore_rng(ck["rng"])
+    restore_rng(ck["rng"])
     assert _draws() == expected
     assert ck["step"] == 7 and ck["config"]["out"] == str(tmp_path)
     opt2 = torch.optim.AdamW(RefinementNet(model.cfg).parameters(), lr=1e-3)
@@ -245,7 +245,7 @@ def test_checkpoint_with_legacy_numpy_rng_state_still_loads(tmp_path, numpy_path
     assert f"{numpy_path}.multiarray._reconstruct" in torch.serialization.get_unsafe_globals_in_checkpoint(path)
     expected = _draws()
     ck = load_checkpoint(path)
-    _restore_rng(ck["rng"])
+    restore_rng(ck["rng"])
     assert _draws() == expected
 
 
