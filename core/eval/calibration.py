@@ -84,7 +84,7 @@ FLOATING_M = 0.010      # floating: no hand vertex within 10 mm
 @functools.lru_cache(maxsize=32)
 def _sdf(name: str):
     from dhoi_bench.core.world.objects import load_object
-    from dhoi_bench.core.world.synth import SurfaceSDF
+    from dhoi_bench.core.world.grasp import SurfaceSDF
     return SurfaceSDF(load_object(name), n=20000)
 
 
