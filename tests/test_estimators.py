@@ -8,6 +8,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
+from dhoi_bench.core.inputs import converters as CV
 from dhoi_bench.core.inputs import estimators as E
 from dhoi_bench.core.eval.calibration import TARGETS, calibration_metrics
 from dhoi_bench.core.errors import DhoiError, FormatError, MissingFileError, ShapeError, ValidationError
@@ -256,7 +257,7 @@ def test_from_wilor_outputs_reproduces_mano_and_interpolates():
         frames.append({"global_orient": go, "hand_pose": hp, "betas": betas, "pred_cam_t_full": cam_t[t],
                        "pred_vertices": np.zeros((778, 3))})
     frames[3] = None
-    track = E.from_wilor_outputs(frames, T)
+    track = CV.from_wilor_outputs(frames, T)
     assert track.valid.tolist() == [True, True, True, False, True, True]
     with torch.no_grad():
         ours = layer.forward_rotmats(torch.as_tensor(track.hand_rotmats[0]), torch.as_tensor(track.betas),
@@ -268,7 +269,7 @@ def test_from_wilor_outputs_reproduces_mano_and_interpolates():
     mid = Rotation.from_matrix(track.hand_rotmats[2, 0]).inv() * Rotation.from_matrix(track.hand_rotmats[3, 0])
     full = Rotation.from_matrix(track.hand_rotmats[2, 0]).inv() * Rotation.from_matrix(track.hand_rotmats[4, 0])
     np.testing.assert_allclose(mid.magnitude(), 0.5 * full.magnitude(), atol=1e-9)
-    near = E.from_wilor_outputs(dict(enumerate(frames[:3])), T, fill="nearest")
+    near = CV.from_wilor_outputs(dict(enumerate(frames[:3])), T, fill="nearest")
     np.testing.assert_array_equal(near.hand_trans[5], near.hand_trans[2])
 
 
@@ -278,7 +279,7 @@ def test_from_wilor_mirrored_left_hand():
     left = ManoLayer(load_mano(None, side="left")).double()
     aa = np.random.default_rng(1).normal(0, 0.3, (16, 3))
     cam_t = np.array([0.0, 0.0, 0.5])
-    track = E.from_wilor_outputs([{"global_orient": aa[0], "hand_pose": aa[1:], "betas": np.zeros(10),
+    track = CV.from_wilor_outputs([{"global_orient": aa[0], "hand_pose": aa[1:], "betas": np.zeros(10),
                                    "cam_t": cam_t}], 1, side="left", mirrored=True)
     with torch.no_grad():
         r = right(torch.as_tensor(aa[0]), torch.as_tensor(aa[1:].reshape(45))).verts.numpy()
@@ -290,13 +291,13 @@ def test_from_wilor_mirrored_left_hand():
 def test_from_wilor_errors():
     good = {"global_orient": np.zeros(3), "hand_pose": np.zeros(45), "betas": np.zeros(10), "cam_t": np.zeros(3)}
     with pytest.raises(FormatError, match="frame 1 misses"):
-        E.from_wilor_outputs([good, {"global_orient": np.zeros(3)}], 2)
+        CV.from_wilor_outputs([good, {"global_orient": np.zeros(3)}], 2)
     with pytest.raises(ShapeError, match="hand_pose"):
-        E.from_wilor_outputs([{**good, "hand_pose": np.zeros(44)}], 1)
+        CV.from_wilor_outputs([{**good, "hand_pose": np.zeros(44)}], 1)
     with pytest.raises(ShapeError, match="expected num_frames"):
-        E.from_wilor_outputs([good], 3)
+        CV.from_wilor_outputs([good], 3)
     with pytest.raises(ValidationError, match="no frame"):
-        E.from_wilor_outputs([None, None], 2)
+        CV.from_wilor_outputs([None, None], 2)
 
 
 def test_from_foundationpose_and_assemble():
@@ -305,21 +306,21 @@ def test_from_foundationpose_and_assemble():
     poses = np.tile(np.eye(4), (T, 1, 1))
     poses[:, :3, :3], poses[:, :3, 3] = R, np.outer(np.arange(T), [0.01, 0, 0]) + [0, 0, 0.6]
     poses[2] = np.nan
-    obj = E.from_foundationpose_outputs(poses.astype(np.float32), T)
+    obj = CV.from_foundationpose_outputs(poses.astype(np.float32), T)
     assert obj.valid.tolist() == [True, True, False, True, True]
     np.testing.assert_allclose(obj.obj_rotmat, R, atol=1e-6)
     np.testing.assert_allclose(obj.obj_trans[2], [0.02, 0, 0.6], atol=1e-6)
-    hand = E.from_wilor_outputs([{"global_orient": np.zeros(3), "hand_pose": np.zeros(45), "betas": np.zeros(10),
+    hand = CV.from_wilor_outputs([{"global_orient": np.zeros(3), "hand_pose": np.zeros(45), "betas": np.zeros(10),
                                   "cam_t": np.zeros(3)}] * T, T)
     K = np.array([[300.0, 0, 80], [0, 300, 60], [0, 0, 1]])
-    traj = E.assemble_trajectory(hand, obj, object_name="025_mug", fps=30.0, K=K, clip_id="c")
+    traj = CV.assemble_trajectory(hand, obj, object_name="025_mug", fps=30.0, K=K, clip_id="c")
     assert traj.valid.tolist() == obj.valid.tolist() and traj.frame == "camera"
     bad = poses.copy()
     bad[1, :3, :3] *= 2.0
     with pytest.raises(ValidationError, match="frame 1"):
-        E.from_foundationpose_outputs(bad, T)
+        CV.from_foundationpose_outputs(bad, T)
     with pytest.raises(ShapeError):
-        E.from_foundationpose_outputs([np.eye(3)] * T, T)
+        CV.from_foundationpose_outputs([np.eye(3)] * T, T)
     with pytest.raises(DhoiError):
-        E.assemble_trajectory(hand, E.from_foundationpose_outputs(poses[:4], 4), object_name="025_mug", fps=30.0,
+        CV.assemble_trajectory(hand, CV.from_foundationpose_outputs(poses[:4], 4), object_name="025_mug", fps=30.0,
                               K=K, clip_id="c")
