@@ -14,6 +14,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from dhoi_bench.core.inputs import estimator_profiles as EP
+from dhoi_bench.core.inputs import image_evidence as IE
 from dhoi_bench.core.inputs import estimators as E
 
 F = EP.REFERENCE_FOCAL_PX
@@ -304,7 +305,7 @@ def test_flips_only_by_symmetry(fixture):
     for name, n_group in (("003_cracker_box", 3), ("036_wood_block", 7), ("052_extra_large_clamp", 1),
                           ("025_mug", 0), ("005_tomato_soup_can", 0)):
         gt = gts[1].replace(object_name=name)
-        group = EP.symmetry_rotations(name)
+        group = IE.symmetry_rotations(name)
         assert len(group) == n_group
         y = est.estimate(gt, *_zeros(gt))
         rel = np.swapaxes(gt.obj_rotmat, -1, -2) @ y.obj_rotmat                     # object-frame flip F

@@ -307,7 +307,7 @@ def test_hot3d_simulated_estimates_use_the_datasets_own_mesh(hot3d_root, checkpo
     (`hot3d_000003`) from the dataset's own mesh (surface samples, diameter; no symmetry): the run completes, and
     the input row's object error is of the profile's size (ADD-S@0.3 above 0), not a lookup failure."""
     from dhoi_bench.core.data.hot3d import HOT3D
-    from dhoi_bench.core.inputs.estimator_profiles import object_surface, symmetry_rotations
+    from dhoi_bench.core.inputs.image_evidence import object_surface, symmetry_rotations
 
     base, _, mesh = hot3d_root
     name = list(HOT3D(base / "train_aria"))[0].object_name

@@ -121,7 +121,7 @@ def calibration_metrics(pairs: Iterable[tuple[HOITrajectory, HOITrajectory]], ha
     import torch
     from dhoi_bench.core.eval import metrics as M
     from dhoi_bench.core.hand.mano import ManoLayer, load_mano
-    from dhoi_bench.core.inputs.estimator_profiles import continuous_symmetry_axis, symmetry_rotations
+    from dhoi_bench.core.inputs.image_evidence import continuous_symmetry_axis, symmetry_rotations
     from dhoi_bench.core.inputs.estimators import camera_of
     from dhoi_bench.core.world.objects import diameter, get_spec, load_object
     layers = dict(hand_layers or {})

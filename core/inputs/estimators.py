@@ -39,10 +39,11 @@ from scipy.spatial.transform import Rotation
 from dhoi_bench.core.errors import FormatError, MissingFileError, ShapeError, ValidationError
 from dhoi_bench.core.inputs.converters import fill_gaps
 from dhoi_bench.core.inputs.estimator_profiles import (
-    PROFILES, REFERENCE_FOCAL_PX, EstimatorProfile, Episodes, HandGeometry, HandNoise, ObjectNoise, camera_of,
-    continuous_symmetry_axis, episodes, exp_so3, get_profile, hand_geometry, hand_image_jacobian,
-    object_image_jacobian, object_surface, posterior, ray_frames, smooth_noise, stream, symmetry_axis,
-    symmetry_rotations)
+    PROFILES, REFERENCE_FOCAL_PX, EstimatorProfile, Episodes, HandNoise, ObjectNoise, episodes, exp_so3,
+    get_profile, posterior, ray_frames, smooth_noise, stream)
+from dhoi_bench.core.inputs.image_evidence import (
+    HandGeometry, camera_of, continuous_symmetry_axis, hand_geometry, hand_image_jacobian, object_image_jacobian,
+    object_surface, symmetry_axis, symmetry_rotations)
 from dhoi_bench.core.trajectory import HOITrajectory, TrajectorySource, load_source, write_source_meta
 
 __all__ = ["EstimatorSource", "PrecomputedSource", "SimulatedEstimator", "HandNoise", "ObjectNoise", "Episodes",
