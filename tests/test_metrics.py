@@ -9,6 +9,7 @@ from scipy.spatial.distance import cdist
 from scipy.spatial.transform import Rotation
 
 from dhoi_bench.core.eval import metrics as M
+from dhoi_bench.core.eval import summary as S
 from dhoi_bench.core.errors import ShapeError, ValidationError
 
 
@@ -177,7 +178,7 @@ def test_accel_linear_is_zero_and_quadratic_is_two():
     acc = M.accel_error_per_frame(quad, gt)
     assert acc.shape == (T - 2,)
     np.testing.assert_allclose(acc, 2.0, rtol=1e-12)
-    out = M.hand_metrics(gt + 1e-3 * t**2 * np.array([1.0, 0.0, 0.0]), gt)  # positions in metres
+    out = S.hand_metrics(gt + 1e-3 * t**2 * np.array([1.0, 0.0, 0.0]), gt)  # positions in metres
     assert out["accel_mm_per_frame2"] == pytest.approx(2.0, rel=1e-9)
 
 
@@ -313,11 +314,11 @@ def test_hand_metrics_keys_units_and_torch_input():
     gt = _hand(T, seed=11)
     verts = np.random.default_rng(12).normal(scale=0.05, size=(T, 50, 3))
     off = np.array([0.0, 0.0, 0.02])
-    out = M.hand_metrics(torch.tensor(gt + off, dtype=torch.float32), gt, verts + off, verts)
+    out = S.hand_metrics(torch.tensor(gt + off, dtype=torch.float32), gt, verts + off, verts)
     assert set(out) == {"mpjpe_mm", "pa_mpjpe_mm", "auc_j", "pa_auc_j", "pa_v_mm", "auc_v", "f_at_5mm",
                         "f_at_15mm", "accel_mm_per_frame2", "w_mpjpe_cm", "wa_mpjpe_cm", "rte_pct"}
     assert out["mpjpe_mm"] == pytest.approx(0.0, abs=1e-4)  # root-relative by default
-    assert M.hand_metrics(gt + off, gt, root_relative=False, temporal=False)["mpjpe_mm"] == pytest.approx(20.0)
+    assert S.hand_metrics(gt + off, gt, root_relative=False, temporal=False)["mpjpe_mm"] == pytest.approx(20.0)
     assert out["pa_mpjpe_mm"] == pytest.approx(0.0, abs=1e-4)
     # float32 round-off (~1e-9 m) misses only the 0 mm threshold: 1 - half of one of 99 threshold steps
     assert out["pa_auc_j"] >= 1 - 0.5 / 99 - 1e-12 and out["auc_v"] >= 1 - 0.5 / 99 - 1e-12
@@ -332,17 +333,17 @@ def test_object_and_policy_metrics():
     gt_R = np.broadcast_to(np.eye(3), (T, 3, 3))
     gt_t = np.zeros((T, 3))
     pred_R = np.broadcast_to(Rotation.from_euler("z", 2 * np.pi / 36 * 5).as_matrix(), (T, 3, 3))
-    out = M.object_metrics(pred_R, gt_t, gt_R, gt_t, pts, diameter=0.1, symmetric=True)
+    out = S.object_metrics(pred_R, gt_t, gt_R, gt_t, pts, diameter=0.1, symmetric=True)
     assert out["adds_mm"] == pytest.approx(0.0, abs=1e-9) and out["add_mm"] > 1.0
     assert out["add_s_auc_10cm_pct"] >= 99.5 - 1e-9  # round-off ADD-S ~1e-17 m misses only the 0 mm threshold
     assert out["add_0_1d_pct"] == 100.0
     assert out["five_deg_five_cm_pct"] == 0.0  # 50 degrees off
     assert out["rot_err_deg"] == pytest.approx(50.0)
     assert out["obj_accel_mm_per_frame2"] == pytest.approx(0.0, abs=1e-9)
-    out_ns = M.object_metrics(pred_R, gt_t, gt_R, gt_t, pts, diameter=0.1, symmetric=False, temporal=False)
+    out_ns = S.object_metrics(pred_R, gt_t, gt_R, gt_t, pts, diameter=0.1, symmetric=False, temporal=False)
     assert out_ns["add_s_auc_10cm_pct"] == out_ns["add_auc_10cm_pct"] < 90.0  # ADD of a 50 deg spin: 34 mm
     final = np.array([[0.0, 0, 0], [0.04, 0, 0], [0.08, 0, 0], [0.2, 0, 0]])
-    sr = M.policy_metrics(final, np.zeros((4, 3)))
+    sr = S.policy_metrics(final, np.zeros((4, 3)))
     assert sr == {"sr_at_10cm_pct": 75.0, "sr_at_5cm_pct": 50.0, "sr_at_3cm_pct": 25.0}
 
 

@@ -2,8 +2,8 @@
 
 Definitions follow `shared/reference/metrics.md`. Everything is computed in numpy float64; torch tensors and
 array-likes are accepted and converted (detached, moved to the CPU). Positions go in **metres**; the per-frame
-functions return metres (or radians / fractions) and only the summary dicts (`hand_metrics`, `object_metrics`,
-`policy_metrics`) convert to the table units, which appear in each key (`mpjpe_mm`, `w_mpjpe_cm`, `rte_pct`).
+functions return metres (or radians / fractions) and only the summary dicts (`core.eval.summary`: `hand_metrics`,
+`object_metrics`, `policy_metrics`) convert to the table units, which appear in each key (`mpjpe_mm`, `rte_pct`).
 
 Glossary of dimension letters:
     ...  any leading batch dims (frames, clips); per-frame functions keep them
@@ -64,8 +64,7 @@ __all__ = [
     "pose_points", "add_per_frame", "adds_per_frame", "add_or_adds_per_frame", "accuracy_auc",
     "below_diameter_fraction_per_frame", "rotation_error_rad", "translation_error",
     "five_deg_five_cm_per_frame", "object_accel_error_per_frame", "hand_object_offset_error_per_frame",
-    "success_per_episode",
-    "hand_metrics", "object_metrics", "policy_metrics",
+    "success_per_episode", "paired_arrays", "pose_arrays",
 ]
 
 DEXYCB_AUC_THRESHOLDS_M = np.linspace(0.0, 0.050, 100)
@@ -89,7 +88,8 @@ def _f64(x: Any, name: str) -> np.ndarray:
     return a
 
 
-def _pair(pred: Any, gt: Any, name: str, trailing: tuple[int | None, ...]) -> tuple[np.ndarray, np.ndarray]:
+def paired_arrays(pred: Any, gt: Any, name: str, trailing: tuple[int | None, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """(pred, gt) as finite float64 arrays of one shape ending in `trailing`; ShapeError naming the pair if not."""
     p, g = _f64(pred, f"pred_{name}"), _f64(gt, f"gt_{name}")
     check_shape(f"pred_{name}", p.shape, trailing)
     check_shape(f"gt_{name}", g.shape, trailing)
@@ -115,7 +115,7 @@ def similarity_procrustes(
     Returns:
         s (...,), R (..., 3, 3) proper rotation, t (..., 3).
     """
-    X, Y = _pair(source, target, "points", (None, 3))
+    X, Y = paired_arrays(source, target, "points", (None, 3))
     if weights is None:
         w = np.full(X.shape[:-1], 1.0 / X.shape[-2])
     else:
@@ -162,7 +162,7 @@ def point_errors(pred: Any, gt: Any, root_index: int | None = None) -> np.ndarra
 
     `root_index` (e.g. 0 = wrist) makes both root-relative first (DexYCB's MPJPE); None compares as given.
     """
-    p, g = _pair(pred, gt, "points", (None, 3))
+    p, g = paired_arrays(pred, gt, "points", (None, 3))
     if root_index is not None:
         p = p - p[..., root_index : root_index + 1, :]
         g = g - g[..., root_index : root_index + 1, :]
@@ -171,7 +171,7 @@ def point_errors(pred: Any, gt: Any, root_index: int | None = None) -> np.ndarra
 
 def pa_point_errors(pred: Any, gt: Any) -> np.ndarray:
     """Per-point error (..., N) [m] after a per-frame similarity Procrustes of pred (..., N, 3) onto gt."""
-    p, g = _pair(pred, gt, "points", (None, 3))
+    p, g = paired_arrays(pred, gt, "points", (None, 3))
     return np.linalg.norm(procrustes_align(p, g) - g, axis=-1)
 
 
@@ -238,7 +238,7 @@ def f_score_per_frame(
     point-cloud distances, `d < th`) on the `align_w_scale`-aligned vertices.
     Aggregate: mean over pooled frames.
     """
-    p, g = _pair(pred_verts, gt_verts, "verts", (None, 3))
+    p, g = paired_arrays(pred_verts, gt_verts, "verts", (None, 3))
     th = np.atleast_1d(_f64(thresholds, "thresholds"))
     if align:
         p = procrustes_align(p, g)
@@ -270,7 +270,7 @@ def accel_error_per_frame(pred: Any, gt: Any) -> np.ndarray:
     `compute_error_accel` (also HaWoR's copy of it) without a visibility mask: score runs of visible frames
     separately to drop the frames VIBE's mask drops (`evaluate` does).
     """
-    p, g = _pair(pred, gt, "points", (None, None, 3))
+    p, g = paired_arrays(pred, gt, "points", (None, None, 3))
     if p.shape[-3] < 3:
         raise ValidationError(f"accel: need at least 3 frames on the time axis (-3), got {p.shape[-3]}")
     diff = p - g
@@ -279,7 +279,7 @@ def accel_error_per_frame(pred: Any, gt: Any) -> np.ndarray:
 
 
 def _windowed_mpjpe(pred: Any, gt: Any, window: int, fit_frames: int | None) -> np.ndarray:
-    p, g = _pair(pred, gt, "joints", (None, None, 3))
+    p, g = paired_arrays(pred, gt, "joints", (None, None, 3))
     if window < 1:
         raise ValidationError(f"window: must be >= 1 frame, got {window}")
     *lead, T, J, _ = p.shape
@@ -322,7 +322,7 @@ def rte_per_sequence(pred_root: Any, gt_root: Any) -> np.ndarray:
     HaWoR applies to the MANO translation: the wrist differs from it by a per-sequence constant (J0(betas)),
     which the alignment's translation absorbs, so the value is the same.
     """
-    p, g = _pair(pred_root, gt_root, "root", (None, 3))
+    p, g = paired_arrays(pred_root, gt_root, "root", (None, 3))
     err = np.linalg.norm(procrustes_align(p, g, with_scale=False) - g, axis=-1).mean(-1)
     length = np.linalg.norm(np.diff(g, axis=-2), axis=-1).sum(-1)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -330,9 +330,10 @@ def rte_per_sequence(pred_root: Any, gt_root: Any) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------------------------------ object
-def _poses(pred_R: Any, pred_t: Any, gt_R: Any, gt_t: Any) -> tuple[np.ndarray, ...]:
-    Rp, Rg = _pair(pred_R, gt_R, "R", (3, 3))
-    tp, tg = _pair(pred_t, gt_t, "t", (3,))
+def pose_arrays(pred_R: Any, pred_t: Any, gt_R: Any, gt_t: Any) -> tuple[np.ndarray, ...]:
+    """(Rp, tp, Rg, tg) as checked float64 arrays: R (..., 3, 3), t (..., 3) with one batch shape."""
+    Rp, Rg = paired_arrays(pred_R, gt_R, "R", (3, 3))
+    tp, tg = paired_arrays(pred_t, gt_t, "t", (3,))
     if Rp.shape[:-2] != tp.shape[:-1]:
         raise ShapeError(f"R has batch shape {Rp.shape[:-2]} but t has {tp.shape[:-1]}; they must match")
     return Rp, tp, Rg, tg
@@ -356,7 +357,7 @@ def pose_points(R: Any, t: Any, model_points: Any) -> np.ndarray:
 def add_per_frame(pred_R: Any, pred_t: Any, gt_R: Any, gt_t: Any, model_points: Any) -> np.ndarray:
     """ADD (...,) [m]: mean distance between corresponding model points (P, 3) under GT and predicted poses
     (bop_toolkit `pose_error.add`)."""
-    Rp, tp, Rg, tg = _poses(pred_R, pred_t, gt_R, gt_t)
+    Rp, tp, Rg, tg = pose_arrays(pred_R, pred_t, gt_R, gt_t)
     m = _model(model_points)
     diff = m @ np.swapaxes(Rg - Rp, -1, -2) + (tg - tp)[..., None, :]  # (..., P, 3)
     return np.linalg.norm(diff, axis=-1).mean(-1)
@@ -370,7 +371,7 @@ def adds_per_frame(pred_R: Any, pred_t: Any, gt_R: Any, gt_t: Any, model_points:
     one tree per object, all frames in one query. Matches bop_toolkit `pose_error.adi` (nearest neighbour of
     each GT-posed point among the predicted-posed points).
     """
-    Rp, tp, Rg, tg = _poses(pred_R, pred_t, gt_R, gt_t)
+    Rp, tp, Rg, tg = pose_arrays(pred_R, pred_t, gt_R, gt_t)
     m = _model(model_points)
     tree = cKDTree(m)
     R_rel = np.swapaxes(Rp, -1, -2) @ Rg  # (..., 3, 3)
@@ -415,14 +416,14 @@ def below_diameter_fraction_per_frame(distances: Any, diameter: float, fraction:
 def rotation_error_rad(pred_R: Any, gt_R: Any) -> np.ndarray:
     """Geodesic rotation error (...,) [rad] = arccos((trace(R_pred^T R_gt) - 1) / 2), clipped to [-1, 1]
     (bop_toolkit `pose_error.re`, in radians)."""
-    Rp, Rg = _pair(pred_R, gt_R, "R", (3, 3))
+    Rp, Rg = paired_arrays(pred_R, gt_R, "R", (3, 3))
     tr = np.einsum("...ij,...ij->...", Rp, Rg)  # trace(R_pred^T R_gt)
     return np.arccos(np.clip((tr - 1.0) * 0.5, -1.0, 1.0))
 
 
 def translation_error(pred_t: Any, gt_t: Any) -> np.ndarray:
     """Euclidean translation error (...,) [m] of translations (..., 3) [m]."""
-    p, g = _pair(pred_t, gt_t, "t", (3,))
+    p, g = paired_arrays(pred_t, gt_t, "t", (3,))
     return np.linalg.norm(p - g, axis=-1)
 
 
@@ -430,7 +431,7 @@ def five_deg_five_cm_per_frame(
     pred_R: Any, pred_t: Any, gt_R: Any, gt_t: Any, max_deg: float = 5.0, max_m: float = 0.05
 ) -> np.ndarray:
     """5deg5cm success (...,) bool: rotation error < 5 degrees and translation error < 5 cm (both strict)."""
-    Rp, tp, Rg, tg = _poses(pred_R, pred_t, gt_R, gt_t)
+    Rp, tp, Rg, tg = pose_arrays(pred_R, pred_t, gt_R, gt_t)
     return (np.degrees(rotation_error_rad(Rp, Rg)) < max_deg) & (translation_error(tp, tg) < max_m)
 
 
@@ -442,7 +443,7 @@ def object_accel_error_per_frame(
     R (..., T, 3, 3), t (..., T, 3) [m]; `accel_error_per_frame` of the (..., T, P, 3) posed point trajectories,
     so rotational jitter counts too. Pass a subsample of the model points to bound memory.
     """
-    Rp, tp, Rg, tg = _poses(pred_R, pred_t, gt_R, gt_t)
+    Rp, tp, Rg, tg = pose_arrays(pred_R, pred_t, gt_R, gt_t)
     return accel_error_per_frame(pose_points(Rp, tp, model_points), pose_points(Rg, tg, model_points))
 
 
@@ -465,110 +466,3 @@ def hand_object_offset_error_per_frame(pred_wrist: Any, pred_obj_t: Any, gt_wris
 def success_per_episode(final_obj_pos: Any, goal_pos: Any, radius: float) -> np.ndarray:
     """SR@radius success (E,) bool: final object centre of mass (E, 3) [m] strictly within `radius` [m] of goal."""
     return translation_error(final_obj_pos, goal_pos) < radius
-
-
-# --------------------------------------------------------------------------------------------- summary tables
-def hand_metrics(
-    pred_joints: Any,
-    gt_joints: Any,
-    pred_verts: Any | None = None,
-    gt_verts: Any | None = None,
-    *,
-    root_index: int = 0,
-    root_relative: bool = True,
-    auc_thresholds: Any | None = None,
-    temporal: bool = True,
-    window: int = WINDOW_FRAMES,
-) -> dict[str, float]:
-    """The hand table's columns for joints (..., J, 3) [m] (and optionally vertices (..., V, 3) [m]).
-
-    Every frame of ... is pooled. With `temporal` (default) the axis right before J is time (..., T, J, 3) and
-    the trajectory metrics are added (ACCEL needs T >= 3; RTE uses joint `root_index` as the root, averaged over
-    the sequences in the leading dims). `root_relative` subtracts joint `root_index` for MPJPE and its AUC.
-    `auc_thresholds` (L,) [m]: None = DexYCB's linspace(0, 50 mm, 100). ACCEL is on the absolute joints.
-    RTE is NaN when no sequence's GT root moves; W/WA windows are `window` frames (the last may be shorter).
-    Keys: mpjpe_mm, pa_mpjpe_mm, auc_j, pa_auc_j (fractions in [0, 1]); with vertices pa_v_mm, auc_v (of the
-    PA-aligned vertex errors), f_at_5mm, f_at_15mm; with `temporal` accel_mm_per_frame2, w_mpjpe_cm,
-    wa_mpjpe_cm, rte_pct.
-    """
-    pj, gj = _pair(pred_joints, gt_joints, "joints", (None, 3))
-    err = point_errors(pj, gj, root_index if root_relative else None)
-    pa_err = pa_point_errors(pj, gj)
-    out = {
-        "mpjpe_mm": 1e3 * float(err.mean()),
-        "pa_mpjpe_mm": 1e3 * float(pa_err.mean()),
-        "auc_j": pck_auc(err, auc_thresholds),
-        "pa_auc_j": pck_auc(pa_err, auc_thresholds),
-    }
-    if (pred_verts is None) != (gt_verts is None):
-        raise ValidationError("hand_metrics: give both pred_verts and gt_verts, or neither")
-    if pred_verts is not None:
-        pv, gv = _pair(pred_verts, gt_verts, "verts", (None, 3))
-        if pv.shape[:-2] != pj.shape[:-2]:
-            raise ShapeError(f"verts batch shape {pv.shape[:-2]} differs from joints batch shape {pj.shape[:-2]}")
-        v_err = pa_point_errors(pv, gv)
-        f = f_score_per_frame(pv, gv, (0.005, 0.015))
-        out |= {"pa_v_mm": 1e3 * float(v_err.mean()), "auc_v": pck_auc(v_err, auc_thresholds),
-                "f_at_5mm": float(f[..., 0].mean()), "f_at_15mm": float(f[..., 1].mean())}
-    if temporal:
-        check_shape("pred_joints", pj.shape, (None, None, 3))
-        out |= {
-            "accel_mm_per_frame2": 1e3 * float(accel_error_per_frame(pj, gj).mean()),
-            "w_mpjpe_cm": 1e2 * float(w_mpjpe_per_frame(pj, gj, window).mean()),
-            "wa_mpjpe_cm": 1e2 * float(wa_mpjpe_per_frame(pj, gj, window).mean()),
-        }
-        rte = rte_per_sequence(pj[..., root_index, :], gj[..., root_index, :])
-        out["rte_pct"] = float(np.nanmean(rte)) if np.any(np.isfinite(rte)) else float("nan")
-    return out
-
-
-def object_metrics(
-    pred_R: Any,
-    pred_t: Any,
-    gt_R: Any,
-    gt_t: Any,
-    model_points: Any,
-    diameter: float,
-    symmetric: bool,
-    *,
-    temporal: bool = True,
-) -> dict[str, float]:
-    """The object table's columns for poses R (..., 3, 3), t (..., 3) [m] of one object, all frames pooled.
-
-    Keys: add_mm, adds_mm, add_auc_10cm_pct, add_auc_30cm_pct, adds_auc_10cm_pct, adds_auc_30cm_pct (AUC of ADD
-    and ADD-S whatever `symmetric`), add_s_auc_10cm_pct / add_s_auc_30cm_pct (ADD(-S): ADD-S if symmetric else
-    ADD), add_0_1d_pct (ADD(-S) < 0.1 diameter), five_deg_five_cm_pct, rot_err_deg, trans_err_cm; with
-    `temporal` (axis before the 3x3 is time, T >= 3) obj_accel_mm_per_frame2 on the model points.
-    Several objects: pool the per-frame values yourself (see the module docstring).
-    """
-    Rp, tp, Rg, tg = _poses(pred_R, pred_t, gt_R, gt_t)
-    add = add_per_frame(Rp, tp, Rg, tg, model_points)
-    adds = adds_per_frame(Rp, tp, Rg, tg, model_points)
-    add_s = adds if symmetric else add
-    out = {
-        "add_mm": 1e3 * float(add.mean()),
-        "adds_mm": 1e3 * float(adds.mean()),
-        "add_auc_10cm_pct": 100 * accuracy_auc(add, 0.1),
-        "add_auc_30cm_pct": 100 * accuracy_auc(add, 0.3),
-        "adds_auc_10cm_pct": 100 * accuracy_auc(adds, 0.1),
-        "adds_auc_30cm_pct": 100 * accuracy_auc(adds, 0.3),
-        "add_s_auc_10cm_pct": 100 * accuracy_auc(add_s, 0.1),
-        "add_s_auc_30cm_pct": 100 * accuracy_auc(add_s, 0.3),
-        "add_0_1d_pct": 100 * float(below_diameter_fraction_per_frame(add_s, diameter).mean()),
-        "five_deg_five_cm_pct": 100 * float(five_deg_five_cm_per_frame(Rp, tp, Rg, tg).mean()),
-        "rot_err_deg": float(np.degrees(rotation_error_rad(Rp, Rg)).mean()),
-        "trans_err_cm": 1e2 * float(translation_error(tp, tg).mean()),
-    }
-    if temporal:
-        acc = object_accel_error_per_frame(Rp, tp, Rg, tg, model_points)
-        out["obj_accel_mm_per_frame2"] = 1e3 * float(acc.mean())
-    return out
-
-
-def policy_metrics(final_obj_pos: Any, goal_pos: Any) -> dict[str, float]:
-    """SR@10 / SR@5 / SR@3 [%] of episodes (E, 3) [m] of one task: sr_at_10cm_pct, sr_at_5cm_pct, sr_at_3cm_pct.
-
-    Average the dicts over tasks for the table.
-    """
-    return {f"sr_at_{cm}cm_pct": 100 * float(success_per_episode(final_obj_pos, goal_pos, cm / 100).mean())
-            for cm in (10, 5, 3)}
