@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dhoi_bench.core.data.hot3d import fisheye624_project
+from dhoi_bench.core.data.fisheye624 import fisheye624_project
 from dhoi_bench.core.errors import ShapeError, ValidationError
 from dhoi_bench.core.world.egocentric import (
     ARIA_RGB_FOCAL_PX, HeadMotion, aria_pinhole_K, head_camera_poses, look_at, pinhole_fisheye624_params,

@@ -12,8 +12,9 @@ import torch
 from PIL import Image
 from scipy.spatial.transform import Rotation
 
+from dhoi_bench.core.data.fisheye624 import Fisheye624, fisheye624_project
 from dhoi_bench.core.data.hot3d import (
-    HOT3D, Fisheye624, HOT3DConfig, aria_video_split, clip_key, clip_sequences, fisheye624_project, pose_from_json)
+    HOT3D, HOT3DConfig, aria_video_split, clip_key, clip_sequences, pose_from_json)
 from dhoi_bench.core.errors import FormatError, MissingFileError, ShapeError
 from dhoi_bench.core.hand.mano import ManoLayer, load_mano
 
