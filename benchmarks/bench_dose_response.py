@@ -25,9 +25,13 @@ no level's mean above the interval's upper end of any smaller level.
 axis on `--ppo-tasks` with `--ppo-seeds` seeds (~5 min per run on a free core), `--ppo-workers` runs at a time.
 The degraded references are saved under `--ppo-out` (`refs/<task>-offset<level>mm-<content hash>.npz`) and each
 run appends its row to `--ppo-out/policy.csv` as `dhoi-bench sweep` does, so an interrupted benchmark resumes:
-finished runs are skipped, an unfinished one continues from its checkpoint.
+finished runs are skipped, an unfinished one continues from its checkpoint. The unperturbed level's reference is
+the ground-truth reference itself (checked by content), so it trains as the `gt` source; with `--ppo-gt-out`
+naming the policy grid's run directory its runs are the grid's `gt` runs and their rows are reused. The PPO runs
+train in spawned processes while the replay part runs in the main one (with 2 cores and 2 workers: about 95 min
+in all for the default 32 runs, 8 of them the grid's).
 
-    .venv/bin/python benchmarks/bench_dose_response.py [--draws 3] [--episodes 10] [--ppo [--ppo-workers 2]]
+    .venv/bin/python benchmarks/bench_dose_response.py [--draws 3] [--episodes 10] [--ppo [--ppo-workers 2] [--ppo-gt-out runs/grid3]]
 
 Writes `leaderboards/dose_response_synth.{md,csv,png}`.
 """
@@ -115,14 +119,29 @@ def replay_sr10(task: str, ref, episodes: int, tmp: Path) -> float:
     return 100 * float(evaluate_policy(lambda obs: np.zeros(30), task, path, "residual", episodes)["sr10"])
 
 
-def ppo_runs(task: str, level: float, ref, seeds: int, ppo_out: Path, timesteps: int = 200_000) -> list:
-    """The `dhoi-bench rl` configs of the PPO runs of one (task, offset level): the reference saved under
-    `ppo_out/refs`, named by its content so that a changed reference never reuses another's rows."""
+def reference_digest(ref) -> str:
+    """10 hex digits of a reference's content (what a policy trains on)."""
     digest = hashlib.sha256()
     for name in ("robot_qpos", "robot_keypoints", "object_pose", "contact"):
         digest.update(np.ascontiguousarray(getattr(ref, name), dtype=np.float64).tobytes())
     digest.update(f"{ref.pregrasp_step} {ref.fps}".encode())
-    path = ppo_out / "refs" / f"{task}-offset{level:g}mm-{digest.hexdigest()[:10]}.npz"
+    return digest.hexdigest()[:10]
+
+
+def ppo_runs(task: str, level: float, ref, seeds: int, ppo_out: Path, timesteps: int = 200_000,
+             gt_ref=None, gt_out: Path | None = None) -> list:
+    """The `dhoi-bench rl` configs of the PPO runs of one (task, offset level): the reference saved under
+    `ppo_out/refs`, named by its content so that a changed reference never reuses another's rows.
+
+    A reference with the content of `gt_ref` (the task's ground-truth reference, `envs.tasks.load_reference`) is
+    trained as the `gt` source instead, in `gt_out` (default `ppo_out/rl`) with its results CSV `gt_out/policy.csv`:
+    these are the very runs of the policy grid's `gt` cells, whose rows a grid in `gt_out` already has."""
+    if gt_ref is not None and reference_digest(ref) == reference_digest(gt_ref):
+        out = gt_out if gt_out is not None else ppo_out / "rl"
+        results = gt_out / "policy.csv" if gt_out is not None else ppo_out / "policy.csv"
+        return [RlConfig(task=task, source="gt", seed=s, timesteps=timesteps, out=out, results=results,
+                         progress=False) for s in range(seeds)]
+    path = ppo_out / "refs" / f"{task}-offset{level:g}mm-{reference_digest(ref)}.npz"
     if not path.is_file():
         path.parent.mkdir(parents=True, exist_ok=True)
         ref.save(path)
@@ -130,28 +149,29 @@ def ppo_runs(task: str, level: float, ref, seeds: int, ppo_out: Path, timesteps:
                      results=ppo_out / "policy.csv", progress=False) for s in range(seeds)]
 
 
-def run_ppo(runs: list, workers: int) -> dict[str, float]:
+def run_ppo(runs: list, workers: int, pool: bool = False) -> dict[str, float]:
     """Train the runs without a row in their results file (resumable, as `dhoi-bench sweep`); {config hash: SR@10 %}
-    of all of them, read back from the results file."""
+    of all of them, read back from their results files. `workers` runs at a time, in spawned processes when
+    `workers > 1` or `pool` (so that the caller's thread keeps its core, e.g. for the replay part)."""
     from dhoi_bench.results import read_results
     from dhoi_bench.rl import config_hash, train_policy
 
-    results = runs[0].results
-    done = {r["config_hash"] for r in read_results(results).rows}
+    files = list(dict.fromkeys(Path(r.results) for r in runs))
+    done = {r["config_hash"] for f in files for r in read_results(f).rows}
     todo = [r for r in runs if config_hash(r) not in done]
-    print(f"PPO: {len(todo)} runs to do, {len(runs) - len(todo)} already in {results}", flush=True)
-    if workers > 1 and len(todo) > 1:
+    print(f"PPO: {len(todo)} runs to do, {len(runs) - len(todo)} already in {', '.join(map(str, files))}", flush=True)
+    if (workers > 1 or pool) and todo:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
-        with ProcessPoolExecutor(min(workers, len(todo)), mp_context=mp.get_context("spawn")) as pool:
-            for row in pool.map(train_policy, todo):
+        with ProcessPoolExecutor(min(workers, len(todo)), mp_context=mp.get_context("spawn")) as ex:
+            for row in ex.map(train_policy, todo):
                 print(f"PPO: {row['task']} {Path(row['source']).name} seed {row['seed']}: SR@10 {row['sr10']:.2f}",
                       flush=True)
     else:
         for run in todo:
             train_policy(run)
-    rows = {r["config_hash"]: 100 * float(r["sr10"]) for r in read_results(results).rows}
+    rows = {r["config_hash"]: 100 * float(r["sr10"]) for f in files for r in read_results(f).rows}
     return {config_hash(r): rows[config_hash(r)] for r in runs}
 
 
@@ -229,6 +249,9 @@ def main() -> None:
     ap.add_argument("--ppo-timesteps", type=int, default=RlConfig().timesteps, help="PPO budget per run")
     ap.add_argument("--ppo-out", type=Path, default=Path("runs/dose_response_ppo"),
                     help="degraded references, run directories and the PPO results CSV (resumable)")
+    ap.add_argument("--ppo-gt-out", type=Path, default=None,
+                    help="a policy grid's run directory (e.g. runs/grid3): the unperturbed level trains there as the "
+                         "gt source, reusing the grid's gt rows of the same seeds (default: under --ppo-out)")
     ap.add_argument("--out", type=Path, default=Path("leaderboards"))
     args = ap.parse_args()
     if min(args.draws, args.episodes, args.ppo_seeds, args.ppo_workers, args.ppo_timesteps) < 1:
@@ -240,6 +263,24 @@ def main() -> None:
     layers = {side: ManoLayer(load_mano(None, side=side)).double() for side in {c.side for c in clips.values()}}
     points = {task: np.asarray(trimesh.sample.sample_surface(load_object(TASKS[task]), 2000, seed=0)[0])
               for task in args.tasks}
+    ppo_sr: dict[str, float] = {}
+    if args.ppo:  # planned first and trained in the background (spawned processes) while the replay part runs
+        import threading
+
+        from dhoi_bench.envs.tasks import load_reference
+        from dhoi_bench.rl import config_hash
+
+        levels = [lv for lv in AXES["offset"] if lv in args.ppo_levels]
+        plan = {}
+        for level in levels:
+            for task in args.ppo_tasks:
+                rng = np.random.default_rng([args.seed, 0, int(level * 100), list(TASKS).index(task), 0])
+                plan[level, task] = ppo_runs(task, level, reference(task, degrade(synth_clip(task), "offset", level, rng)),
+                                             args.ppo_seeds, args.ppo_out, args.ppo_timesteps,
+                                             gt_ref=load_reference(task), gt_out=args.ppo_gt_out)
+        ppo = threading.Thread(target=lambda: ppo_sr.update(
+            run_ppo([r for runs in plan.values() for r in runs], args.ppo_workers, pool=True)))
+        ppo.start()
     rows: list[dict] = []
     base: dict | None = None
     with tempfile.TemporaryDirectory() as tmpdir:
@@ -271,19 +312,12 @@ def main() -> None:
                       f"[{row['replay_sr10_ci_low']:5.1f}, {row['replay_sr10_ci_high']:5.1f}]  "
                       + " ".join(f"{np.mean(v):4.0f}" for v in per_task.values()), flush=True)
     if args.ppo:
-        levels = [lv for lv in AXES["offset"] if lv in args.ppo_levels]
-        plan = {}
-        for level in levels:
-            for task in args.ppo_tasks:
-                rng = np.random.default_rng([args.seed, 0, int(level * 100), list(TASKS).index(task), 0])
-                plan[level, task] = ppo_runs(task, level, reference(task, degrade(synth_clip(task), "offset", level, rng)),
-                                             args.ppo_seeds, args.ppo_out, args.ppo_timesteps)
-        from dhoi_bench.rl import config_hash
-
-        sr = run_ppo([r for runs in plan.values() for r in runs], args.ppo_workers)
+        ppo.join()
+        if len(ppo_sr) != sum(len(runs) for runs in plan.values()):
+            raise SystemExit("bench_dose_response: the PPO part failed (see above); rerun to resume it")
         for row in rows:
             if row["axis"] == "offset" and row["level"] in levels:
-                ci = interval([[sr[config_hash(r)] for r in plan[row["level"], t]] for t in args.ppo_tasks])
+                ci = interval([[ppo_sr[config_hash(r)] for r in plan[row["level"], t]] for t in args.ppo_tasks])
                 row.update(ppo_sr10=ci["mean"], ppo_sr10_ci_low=ci["ci_low"], ppo_sr10_ci_high=ci["ci_high"])
 
     short = [t.removeprefix("relocate_") for t in args.tasks]

@@ -165,3 +165,36 @@ def test_ppo_part_names_references_by_content_and_resumes_from_its_rows(dr, clip
     assert trained == [0] and list(first.values()) == [50.0]
     both = dr.run_ppo(runs, workers=1)  # resumed: seed 0's row is kept, only seed 1 trains
     assert trained == [0, 1] and sorted(both.values()) == [50.0, 75.0]
+
+
+def test_ppo_part_trains_the_unperturbed_level_as_the_gt_source_of_the_grid(dr, clip, tmp_path, monkeypatch):
+    from dhoi_bench import rl
+    from dhoi_bench.results import append_result_row
+
+    ref = dr.reference("relocate_mug", dr.degrade(clip, "offset", 0.0, np.random.default_rng(0)))
+    grid = tmp_path / "grid"
+    gt_runs = dr.ppo_runs("relocate_mug", 0.0, ref, 2, tmp_path / "ppo", gt_ref=ref, gt_out=grid)
+    assert [(r.source, r.results) for r in gt_runs] == [("gt", grid / "policy.csv")] * 2
+    # the grid's own gt run of seed 0 (as `dhoi-bench sweep` configures it) is the same run
+    sweep_run = rl.RlConfig(task="relocate_mug", source="gt", seed=0, out=grid, results=grid / "policy.csv")
+    assert rl.config_hash(gt_runs[0]) == rl.config_hash(sweep_run)
+    shifted = dr.reference("relocate_mug", dr.degrade(clip, "offset", 10.0, np.random.default_rng(0)))
+    runs = dr.ppo_runs("relocate_mug", 10.0, shifted, 1, tmp_path / "ppo", gt_ref=ref, gt_out=grid)
+    assert runs[0].source.endswith(".npz") and runs[0].results == tmp_path / "ppo" / "policy.csv"
+
+    trained = []
+
+    def fake_train(cfg, hp=rl.PpoSettings(), results=None):
+        trained.append((cfg.source, cfg.seed))
+        row = {"task": cfg.task, "source": cfg.source, "seed": cfg.seed, "action_mode": cfg.action_mode,
+               "timesteps": cfg.timesteps, "timesteps_run": cfg.timesteps, "wall_time_s": 1.0, "commit": "x",
+               "config_hash": rl.config_hash(cfg, hp), "sr10": 1.0, "sr5": 0.0, "sr3": 0.0,
+               "eval_episodes": cfg.eval_episodes}
+        append_result_row(cfg.results, row)
+        return row
+
+    monkeypatch.setattr(rl, "train_policy", fake_train)
+    fake_train(sweep_run)  # the grid already ran seed 0
+    trained.clear()
+    sr = dr.run_ppo(gt_runs + runs, workers=1)
+    assert trained == [("gt", 1), (runs[0].source, 0)] and len(sr) == 3
