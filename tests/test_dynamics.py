@@ -7,7 +7,8 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from dhoi_bench.core.physics.dynamics import MANO_PARENTS, HandDynamics, mesh_part_mass_properties, part_surfaces
+from dhoi_bench.core.physics.dynamics import MANO_PARENTS, HandDynamics
+from dhoi_bench.core.physics.mass_properties import mesh_part_mass_properties, part_surfaces
 from dhoi_bench.core.errors import NotAvailableError, ShapeError, ValidationError
 from dhoi_bench.core.physics.kinematics import finite_differences, generalized_coordinates, trajectory_state
 from dhoi_bench.core.rotations import euler_zxy_to_matrix
