@@ -24,12 +24,16 @@ no level's mean above the interval's upper end of any smaller level.
 `--ppo` also trains PPO (`dhoi-bench rl` settings, the default budget unless `--ppo-timesteps`) along the offset
 axis on `--ppo-tasks` with `--ppo-seeds` seeds (~5 min per run on a free core), `--ppo-workers` runs at a time.
 The degraded references are saved under `--ppo-out` (`refs/<task>-offset<level>mm-<content hash>.npz`) and each
-run appends its row to `--ppo-out/policy.csv` as `dhoi-bench sweep` does, so an interrupted benchmark resumes:
-finished runs are skipped, an unfinished one continues from its checkpoint. The unperturbed level's reference is
+run appends its row to `--ppo-results` (default `--ppo-out/policy.csv`) as `dhoi-bench sweep` does, so an
+interrupted benchmark resumes: finished runs are skipped, an unfinished one continues from its checkpoint. The
+committed PPO rows are `leaderboards/results/dose_response_ppo.csv` (pass it as `--ppo-results` to reuse them; a row
+is matched by its config hash, which names the reference by content, so a changed reference trains again). The unperturbed level's reference is
 the ground-truth reference itself (checked by content), so it trains as the `gt` source; with `--ppo-gt-out`
 naming the policy grid's run directory its runs are the grid's `gt` runs and their rows are reused. The PPO runs
 train in spawned processes while the replay part runs in the main one (with 2 cores and 2 workers: about 95 min
-in all for the default 32 runs, 8 of them the grid's).
+in all for the default 32 runs, 8 of them the grid's). `--replay-from` an earlier `dose_response_synth.csv` of
+this script takes its metrics and replay columns instead of recomputing them (the table says at which commit they
+were computed), so that adding the PPO column does not rerun the ~70 core-minutes of replay.
 
     .venv/bin/python benchmarks/bench_dose_response.py [--draws 3] [--episodes 10] [--ppo [--ppo-workers 2] [--ppo-gt-out runs/grid3]]
 
@@ -129,13 +133,14 @@ def reference_digest(ref) -> str:
 
 
 def ppo_runs(task: str, level: float, ref, seeds: int, ppo_out: Path, timesteps: int = 200_000,
-             gt_ref=None, gt_out: Path | None = None) -> list:
+             gt_ref=None, gt_out: Path | None = None, results: Path | None = None) -> list:
     """The `dhoi-bench rl` configs of the PPO runs of one (task, offset level): the reference saved under
     `ppo_out/refs`, named by its content so that a changed reference never reuses another's rows.
 
     A reference with the content of `gt_ref` (the task's ground-truth reference, `envs.tasks.load_reference`) is
     trained as the `gt` source instead, in `gt_out` (default `ppo_out/rl`) with its results CSV `gt_out/policy.csv`:
-    these are the very runs of the policy grid's `gt` cells, whose rows a grid in `gt_out` already has."""
+    these are the very runs of the policy grid's `gt` cells, whose rows a grid in `gt_out` already has. The other
+    runs append their rows to `results` (default `ppo_out/policy.csv`)."""
     if gt_ref is not None and reference_digest(ref) == reference_digest(gt_ref):
         out = gt_out if gt_out is not None else ppo_out / "rl"
         results = gt_out / "policy.csv" if gt_out is not None else ppo_out / "policy.csv"
@@ -146,7 +151,8 @@ def ppo_runs(task: str, level: float, ref, seeds: int, ppo_out: Path, timesteps:
         path.parent.mkdir(parents=True, exist_ok=True)
         ref.save(path)
     return [RlConfig(task=task, source=str(path), seed=s, timesteps=timesteps, out=ppo_out / "rl",
-                     results=ppo_out / "policy.csv", progress=False) for s in range(seeds)]
+                     results=results if results is not None else ppo_out / "policy.csv", progress=False)
+            for s in range(seeds)]
 
 
 def run_ppo(runs: list, workers: int, pool: bool = False) -> dict[str, float]:
@@ -223,6 +229,36 @@ def plot(rows: list[dict], out: Path) -> None:
     atomic_write_bytes(out / "dose_response_synth.png", lambda f: f.write(buf.getvalue()))
 
 
+def read_replay_rows(path: Path, tasks: list[str], axes: list[str]) -> list[dict]:
+    """The reconstruction and replay rows of an earlier `dose_response_synth.csv` of this script (`--replay-from`),
+    for `axes` in the script's level order, without its PPO columns. Their commit is the CSV's `replay_commit`
+    column or, for a file written before it existed, the `Commit <hash>` of the .md beside it.
+
+    Raises SystemExit naming what is missing when the file lacks a task's column or an (axis, level) row."""
+    with open(path, newline="") as f:
+        found = list(csv.DictReader(f))
+    need = [f"replay_{t.removeprefix('relocate_')}" for t in tasks]
+    if not found or (missing := [c for c in need if c not in found[0]]):
+        raise SystemExit(f"--replay-from {path}: no rows or no column for {missing or need} (rerun without "
+                         "--replay-from to compute the replay part)")
+    commit = None
+    if "replay_commit" not in found[0]:
+        md = path.with_suffix(".md")
+        words = md.read_text().split() if md.is_file() else []
+        commit = next((w.rstrip(";") for a, w in zip(words, words[1:]) if a == "Commit"), "unknown")
+    by_key = {(r["axis"], float(r["level"])): r for r in found}
+    rows = []
+    for axis in axes:
+        for level in AXES[axis]:
+            r = by_key.get((axis, level))
+            if r is None:
+                raise SystemExit(f"--replay-from {path}: no row for {axis} {level:g}; rerun without --replay-from")
+            keep = {k: v for k, v in r.items() if not k.startswith("ppo_") and v != ""}
+            rows.append({k: (v if k in ("axis", "replay_commit") else float(v)) for k, v in keep.items()}
+                        | ({"replay_commit": commit} if commit else {}))
+    return rows
+
+
 def reference(task: str, clip):
     """The task's reference of a (degraded) clip as the suite builds it: retargeted, then refined."""
     return refine_task_reference(task, retarget_clip(task, clip))[0]
@@ -249,6 +285,12 @@ def main() -> None:
     ap.add_argument("--ppo-timesteps", type=int, default=RlConfig().timesteps, help="PPO budget per run")
     ap.add_argument("--ppo-out", type=Path, default=Path("runs/dose_response_ppo"),
                     help="degraded references, run directories and the PPO results CSV (resumable)")
+    ap.add_argument("--ppo-results", type=Path, default=None,
+                    help="the PPO results CSV (default --ppo-out/policy.csv; leaderboards/results/dose_response_ppo.csv "
+                         "holds the committed rows)")
+    ap.add_argument("--replay-from", type=Path, default=None,
+                    help="take the reconstruction metrics and replay SR of an earlier dose_response_synth.csv of this "
+                         "script (same --draws, --episodes, --seed) instead of recomputing them; only the PPO part runs")
     ap.add_argument("--ppo-gt-out", type=Path, default=None,
                     help="a policy grid's run directory (e.g. runs/grid3): the unperturbed level trains there as the "
                          "gt source, reusing the grid's gt rows of the same seeds (default: under --ppo-out)")
@@ -277,15 +319,16 @@ def main() -> None:
                 rng = np.random.default_rng([args.seed, 0, int(level * 100), list(TASKS).index(task), 0])
                 plan[level, task] = ppo_runs(task, level, reference(task, degrade(synth_clip(task), "offset", level, rng)),
                                              args.ppo_seeds, args.ppo_out, args.ppo_timesteps,
-                                             gt_ref=load_reference(task), gt_out=args.ppo_gt_out)
+                                             gt_ref=load_reference(task), gt_out=args.ppo_gt_out,
+                                             results=args.ppo_results)
         ppo = threading.Thread(target=lambda: ppo_sr.update(
             run_ppo([r for runs in plan.values() for r in runs], args.ppo_workers, pool=True)))
         ppo.start()
-    rows: list[dict] = []
+    rows: list[dict] = [] if args.replay_from is None else read_replay_rows(args.replay_from, args.tasks, args.axes)
     base: dict | None = None
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
-        for axis in args.axes:
+        for axis in args.axes if args.replay_from is None else []:
             for level in AXES[axis]:
                 if level == 0 and base is not None:
                     rows.append({**base, "axis": axis})
@@ -303,7 +346,8 @@ def main() -> None:
                 ci = interval(list(per_task.values()))
                 row = {"axis": axis, "level": level, **{k: float(np.mean([m[k] for m in mets])) for k in mets[0]},
                        "replay_sr10": ci["mean"], "replay_sr10_ci_low": ci["ci_low"], "replay_sr10_ci_high": ci["ci_high"],
-                       **{f"replay_{t.removeprefix('relocate_')}": float(np.mean(v)) for t, v in per_task.items()}}
+                       **{f"replay_{t.removeprefix('relocate_')}": float(np.mean(v)) for t, v in per_task.items()},
+                       "replay_commit": git_commit()[:7]}
                 if level == 0:
                     base = {k: v for k, v in row.items() if k != "axis"}
                 rows.append(row)
@@ -333,7 +377,12 @@ def main() -> None:
     lines = ["# Dose-response of the downstream score (generated by `benchmarks/bench_dose_response.py`, do not edit)", "",
              f"Commit {git_commit()[:7]}; `.venv/bin/python benchmarks/bench_dose_response.py --draws {args.draws} "
              f"--episodes {args.episodes}{ppo_flags}"
-             f"{'' if list(args.axes) == list(AXES) else ' --axes ' + ' '.join(args.axes)}`. The ground-truth clip of "
+             f"{'' if list(args.axes) == list(AXES) else ' --axes ' + ' '.join(args.axes)}"
+             f"{'' if args.replay_from is None else ' --replay-from ' + str(args.replay_from)}`"
+             + ("" if args.replay_from is None else
+                f" (the metrics and replay columns computed at commit "
+                f"{', '.join(sorted({str(r.get('replay_commit')) for r in rows}))} and read back from that file)")
+             + ". The ground-truth clip of "
              "each task degraded by one error at a time (see the script's docstring), retargeted, refined "
              "(`envs.refine`) and replayed open loop (zero residual, "
              f"{args.episodes} evaluation episodes, {args.draws} draws per level). Metrics against the "

@@ -379,7 +379,9 @@ def _score(cfg: TablesConfig, estimates: Path, checkpoint: Path | None, out: Pat
 
 
 def _train_and_score(todo: Sequence[Run], cfg: TablesConfig, estimates: Path) -> None:
-    """Train and score every unfinished run of `todo`, building the training pairs once per `PAIR_FIELDS` group."""
+    """Train and score every unfinished run of `todo`, building the training pairs, their physics contexts and
+    GT contact once per `PAIR_FIELDS` group, and the physics statistics once per group and value of
+    `dhoi_bench.training.STATS_FIELDS` (`build_physics`'s cache)."""
     from dhoi_bench.core.model.train import CKPT_NAME, WindowDataset, train
     from dhoi_bench.training import build_pairs, build_physics
 
@@ -387,12 +389,13 @@ def _train_and_score(todo: Sequence[Run], cfg: TablesConfig, estimates: Path) ->
     for _, group in itertools.groupby(pending, key=lambda r: tuple(getattr(r.config, f) for f in PAIR_FIELDS)):
         group = list(group)
         pairs, clips = build_pairs(group[0].config)
+        physics_cache: dict = {}
         for run in group:
             print(f"run {run.name} ({', '.join(run.variants)})", flush=True)
             if not check_run_config(run):
                 text = json.dumps(plain_config(run.config), indent=2, sort_keys=True)
                 atomic_write_bytes(Path(run.config.out) / "train_config.json", lambda f: f.write(text.encode()))
-            physics, run_pairs = build_physics(run.config, pairs, clips)
+            physics, run_pairs = build_physics(run.config, pairs, clips, physics_cache)
             train(run.config, WindowDataset(run_pairs, run.config.window, run.config.stride), physics=physics)
             _score(cfg, estimates, Path(run.config.out) / CKPT_NAME, Path(run.config.out) / "rec")
 

@@ -44,26 +44,58 @@ def build_pairs(cfg: TrainConfig):
     return pairs, clips
 
 
-def build_physics(cfg: TrainConfig, pairs, clips):
+STATS_FIELDS = ("prior", "prior_nu", "act_forces", "act_prior_split")
+"""The TrainConfig fields the physics statistics depend on besides the pairs: runs on the same pairs that are
+equal in them fit equal statistics (`build_physics`'s cache)."""
+
+
+def build_physics(cfg: TrainConfig, pairs, clips, cache: dict | None = None):
     """(PhysicsFn or None, pairs): the physics terms over `pairs` (contexts per clip, statistics fitted on the
     GT clips and their estimates: L_dyn scales from the estimates' errors, the residual actuation prior; None when
     both terms are off or weighted 0), and the pairs with GT contact flags filled from geometry
-    (`physics_loss.geometric_contact`) where the dataset has none."""
+    (`physics_loss.geometric_contact`) where the dataset has none.
+
+    `cache`: a dict owned by the caller for runs on the very same `pairs` and `clips` (e.g. ablation variants of
+    one seed): the contexts and GT contact are computed once into it, and the statistics once per value of
+    `STATS_FIELDS` (each run still saves its own physics_stats.npz)."""
     use_dyn = cfg.use_dyn and cfg.lambda_dyn > 0
     use_act = cfg.use_act and cfg.lambda_act > 0
     if not (use_dyn or use_act):
         return None, pairs
+    import torch
+
+    from dhoi_bench.core.model.train import make_physics_fn
+    from dhoi_bench.core.physics.physics_stats import fit_physics_stats
+    from dhoi_bench.core.physics.prior import PriorConfig
+    from dhoi_bench.core.state import trajectory_to_state
+
+    cache = {} if cache is None else cache
+    if "inputs" not in cache:
+        cache["inputs"] = _physics_inputs(pairs, clips)
+    contexts, states, contacts, pairs_c = cache["inputs"]
+    key = tuple(getattr(cfg, f) for f in STATS_FIELDS)
+    if key not in cache:
+        # L_dyn scales and the residual actuation prior come from the input estimates' errors (one entry per pair).
+        estimates = [trajectory_to_state(p.est, as_tensor=True, dtype=torch.float64) for p in pairs_c]
+        cache[key] = fit_physics_stats([states[c.clip_id] for c in clips], contexts, [contacts[c.clip_id] for c in clips],
+                                       PriorConfig(family=cfg.prior, nu=cfg.prior_nu), estimates=estimates,
+                                       act_forces=cfg.act_forces, split_loaded=cfg.act_prior_split)
+    stats = cache[key]
+    stats.save(Path(cfg.out) / "physics_stats.npz")
+    return make_physics_fn(contexts, stats, use_dyn=use_dyn, use_act=use_act, dyn_penalty=cfg.dyn_penalty), pairs_c
+
+
+def _physics_inputs(pairs, clips):
+    """(contexts per pair, GT state per clip id, GT contact per clip id, pairs with GT contact filled): the
+    configuration-independent part of `build_physics`."""
     from dataclasses import replace
 
     import torch
 
     from dhoi_bench.core.hand.mano import ManoLayer, load_mano
-    from dhoi_bench.core.world.objects import get_spec
     from dhoi_bench.core.physics.physics_loss import geometric_contact, make_context
-    from dhoi_bench.core.physics.physics_stats import fit_physics_stats
-    from dhoi_bench.core.physics.prior import PriorConfig
     from dhoi_bench.core.state import trajectory_to_state
-    from dhoi_bench.core.model.train import make_physics_fn
+    from dhoi_bench.core.world.objects import get_spec
 
     layers = {side: ManoLayer(load_mano(None, side)) for side in ("right", "left")}
     by_clip: dict = {}
@@ -82,13 +114,7 @@ def build_physics(cfg: TrainConfig, pairs, clips):
         contacts[cid] = (geometric_contact(states[cid], by_clip[cid]) if gt_contact is None
                          else torch.as_tensor(gt_contact))
     pairs = [replace(p, gt=p.gt.replace(contact=contacts[c.clip_id].numpy())) for p, c in zip(pairs, clips)]
-    # L_dyn scales and the residual actuation prior come from the input estimates' errors (one entry per pair).
-    estimates = [trajectory_to_state(p.est, as_tensor=True, dtype=torch.float64) for p in pairs]
-    stats = fit_physics_stats([states[c.clip_id] for c in clips], contexts, [contacts[c.clip_id] for c in clips],
-                              PriorConfig(family=cfg.prior, nu=cfg.prior_nu), estimates=estimates,
-                              act_forces=cfg.act_forces, split_loaded=cfg.act_prior_split)
-    stats.save(Path(cfg.out) / "physics_stats.npz")
-    return make_physics_fn(contexts, stats, use_dyn=use_dyn, use_act=use_act, dyn_penalty=cfg.dyn_penalty), pairs
+    return contexts, states, contacts, pairs
 
 
 def run_training(cfg: TrainConfig) -> dict:

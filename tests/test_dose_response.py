@@ -198,3 +198,32 @@ def test_ppo_part_trains_the_unperturbed_level_as_the_gt_source_of_the_grid(dr, 
     trained.clear()
     sr = dr.run_ppo(gt_runs + runs, workers=1)
     assert trained == [("gt", 1), (runs[0].source, 0)] and len(sr) == 3
+
+
+def test_ppo_part_writes_its_rows_where_asked(dr, clip, tmp_path):
+    ref = dr.reference("relocate_mug", dr.degrade(clip, "offset", 10.0, np.random.default_rng(0)))
+    runs = dr.ppo_runs("relocate_mug", 10.0, ref, 1, tmp_path, results=tmp_path / "committed.csv")
+    assert runs[0].results == tmp_path / "committed.csv" and Path(runs[0].source).parent == tmp_path / "refs"
+
+
+def test_replay_rows_read_back_in_level_order_without_ppo_columns(dr, tmp_path):
+    import csv
+
+    cols = ["axis", "level", "mpjpe_mm", "replay_sr10", "replay_sr10_ci_high", "replay_mug", "ppo_sr10"]
+    rows = [{"axis": "offset", "level": f"{lv:.2f}", "mpjpe_mm": f"{lv:.2f}", "replay_sr10": f"{100 - lv:.2f}",
+             "replay_sr10_ci_high": "100.00", "replay_mug": f"{100 - 2 * lv:.2f}", "ppo_sr10": "1.00" if lv else ""}
+            for lv in reversed(dr.AXES["offset"])]
+    path = tmp_path / "dose_response_synth.csv"
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols)
+        w.writeheader()
+        w.writerows(rows)
+    (tmp_path / "dose_response_synth.md").write_text("# t\n\nCommit abc1234; `cmd`.\n")
+    got = dr.read_replay_rows(path, ["relocate_mug"], ["offset"])
+    assert [r["level"] for r in got] == list(dr.AXES["offset"])
+    assert got[1] == {"axis": "offset", "level": 10.0, "mpjpe_mm": 10.0, "replay_sr10": 90.0,
+                      "replay_sr10_ci_high": 100.0, "replay_mug": 80.0, "replay_commit": "abc1234"}
+    with pytest.raises(SystemExit, match="replay_sugar_box"):
+        dr.read_replay_rows(path, ["relocate_mug", "relocate_sugar_box"], ["offset"])
+    with pytest.raises(SystemExit, match="jitter 0"):
+        dr.read_replay_rows(path, ["relocate_mug"], ["jitter"])

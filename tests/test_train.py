@@ -275,3 +275,35 @@ def test_ddp_two_cpu_processes_on_gloo(tmp_path, monkeypatch):
     assert r0["history"][0]["loss"] != r1["history"][0]["loss"]  # different shards / noise per rank
     torch.testing.assert_close(r0["params"], r1["params"])  # gradients were all-reduced
     assert (tmp_path / "run" / CKPT_NAME).is_file()
+
+
+def test_build_physics_cache_fits_each_statistics_once_and_equals_the_uncached(tmp_path, monkeypatch):
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from dhoi_bench import training
+    from dhoi_bench.core.physics import physics_stats
+    from dhoi_bench.core.world.objects import load_object
+
+    pairs = [make_pair(40, s) for s in range(2)]
+    clips = [SimpleNamespace(clip_id=p.gt.clip_id, object_name="025_mug", object_mesh=lambda: load_object("025_mug"))
+             for p in pairs]
+    fits = []
+    fit = physics_stats.fit_physics_stats
+    monkeypatch.setattr(physics_stats, "fit_physics_stats", lambda *a, **k: fits.append(k["act_forces"]) or fit(*a, **k))
+    dirs = {name: tmp_path / name for name in ("full", "dyn", "gauss", "plain")}
+    for d in dirs.values():
+        d.mkdir()
+    full = _cfg(dirs["full"])
+    cache: dict = {}
+    for name, cfg in (("full", full), ("dyn", replace(full, out=dirs["dyn"], use_act=False)),
+                      ("gauss", replace(full, out=dirs["gauss"], prior="gaussian"))):
+        training.build_physics(cfg, pairs, clips, cache)
+    assert len(fits) == 2  # full and dyn share their statistics; the Gaussian prior fits its own
+    _, plain_pairs = training.build_physics(replace(full, out=dirs["plain"]), pairs, clips)
+    cached, plain = (np.load(dirs[n] / "physics_stats.npz") for n in ("dyn", "plain"))
+    assert sorted(cached.files) == sorted(plain.files)
+    for k in plain.files:
+        np.testing.assert_array_equal(cached[k], plain[k])
+    np.testing.assert_array_equal(cache["inputs"][3][0].gt.contact, plain_pairs[0].gt.contact)
+    assert training.build_physics(replace(full, use_dyn=False, use_act=False), pairs, clips, cache) == (None, pairs)
