@@ -26,16 +26,22 @@ axis on `--ppo-tasks` with `--ppo-seeds` seeds (~5 min per run on a free core), 
 The degraded references are saved under `--ppo-out` (`refs/<task>-offset<level>mm-<content hash>.npz`) and each
 run appends its row to `--ppo-results` (default `--ppo-out/policy.csv`) as `dhoi-bench sweep` does, so an
 interrupted benchmark resumes: finished runs are skipped, an unfinished one continues from its checkpoint. The
-committed PPO rows are `leaderboards/results/dose_response_ppo.csv` (pass it as `--ppo-results` to reuse them; a row
-is matched by its config hash, which names the reference by content, so a changed reference trains again). The unperturbed level's reference is
-the ground-truth reference itself (checked by content), so it trains as the `gt` source; with `--ppo-gt-out`
-naming the policy grid's run directory its runs are the grid's `gt` runs and their rows are reused. The PPO runs
-train in spawned processes while the replay part runs in the main one (with 2 cores and 2 workers: about 95 min
-in all for the default 32 runs, 8 of them the grid's). `--replay-from` an earlier `dose_response_synth.csv` of
-this script takes its metrics and replay columns instead of recomputing them (the table says at which commit they
-were computed), so that adding the PPO column does not rerun the ~70 core-minutes of replay.
+committed PPO rows are `leaderboards/results/dose_response_ppo.csv` (pass it as `--ppo-results` to reuse them; a
+row is matched by its config hash, which names the reference by content, so a changed reference trains again). The
+unperturbed level's reference is the ground-truth reference itself (checked by content), so it trains as the `gt`
+source; with `--ppo-gt-out` naming the policy grid's run directory its runs are the grid's `gt` runs and their rows
+are reused (`--ppo-gt-results leaderboards/results/policy.csv`: the committed grid's rows). The PPO runs train in
+spawned processes while the replay part runs in the main one (with 2 cores and 2 workers: about 95 min in all for
+the default 32 runs, 8 of them the grid's). `--replay-from` an earlier `dose_response_synth.csv` of this script
+takes its metrics and replay columns instead of recomputing them (the table says at which commit they were
+computed), so that adding the PPO column does not rerun the ~70 core-minutes of replay. The committed table, from
+the committed rows (no training):
 
-    .venv/bin/python benchmarks/bench_dose_response.py [--draws 3] [--episodes 10] [--ppo [--ppo-workers 2] [--ppo-gt-out runs/grid3]]
+    .venv/bin/python benchmarks/bench_dose_response.py --ppo --ppo-gt-out runs/grid3 \
+        --ppo-gt-results leaderboards/results/policy.csv --ppo-results leaderboards/results/dose_response_ppo.csv \
+        --replay-from leaderboards/dose_response_synth.csv
+
+    .venv/bin/python benchmarks/bench_dose_response.py [--draws 3] [--episodes 10] [--ppo [--ppo-workers 2]]
 
 Writes `leaderboards/dose_response_synth.{md,csv,png}`.
 """
@@ -133,18 +139,20 @@ def reference_digest(ref) -> str:
 
 
 def ppo_runs(task: str, level: float, ref, seeds: int, ppo_out: Path, timesteps: int = 200_000,
-             gt_ref=None, gt_out: Path | None = None, results: Path | None = None) -> list:
+             gt_ref=None, gt_out: Path | None = None, results: Path | None = None,
+             gt_results: Path | None = None) -> list:
     """The `dhoi-bench rl` configs of the PPO runs of one (task, offset level): the reference saved under
     `ppo_out/refs`, named by its content so that a changed reference never reuses another's rows.
 
     A reference with the content of `gt_ref` (the task's ground-truth reference, `envs.tasks.load_reference`) is
     trained as the `gt` source instead, in `gt_out` (default `ppo_out/rl`) with its results CSV `gt_out/policy.csv`:
-    these are the very runs of the policy grid's `gt` cells, whose rows a grid in `gt_out` already has. The other
-    runs append their rows to `results` (default `ppo_out/policy.csv`)."""
+    these are the very runs of the policy grid's `gt` cells, whose rows a grid in `gt_out` already has (or
+    `gt_results`, e.g. the committed `leaderboards/results/policy.csv`). The other runs append their rows to
+    `results` (default `ppo_out/policy.csv`)."""
     if gt_ref is not None and reference_digest(ref) == reference_digest(gt_ref):
         out = gt_out if gt_out is not None else ppo_out / "rl"
-        results = gt_out / "policy.csv" if gt_out is not None else ppo_out / "policy.csv"
-        return [RlConfig(task=task, source="gt", seed=s, timesteps=timesteps, out=out, results=results,
+        gt_results = gt_results if gt_results is not None else (gt_out if gt_out is not None else ppo_out) / "policy.csv"
+        return [RlConfig(task=task, source="gt", seed=s, timesteps=timesteps, out=out, results=gt_results,
                          progress=False) for s in range(seeds)]
     path = ppo_out / "refs" / f"{task}-offset{level:g}mm-{reference_digest(ref)}.npz"
     if not path.is_file():
@@ -288,6 +296,9 @@ def main() -> None:
     ap.add_argument("--ppo-results", type=Path, default=None,
                     help="the PPO results CSV (default --ppo-out/policy.csv; leaderboards/results/dose_response_ppo.csv "
                          "holds the committed rows)")
+    ap.add_argument("--ppo-gt-results", type=Path, default=None,
+                    help="the results CSV holding the gt runs' rows (default --ppo-gt-out/policy.csv; the committed "
+                         "grid's rows are leaderboards/results/policy.csv)")
     ap.add_argument("--replay-from", type=Path, default=None,
                     help="take the reconstruction metrics and replay SR of an earlier dose_response_synth.csv of this "
                          "script (same --draws, --episodes, --seed) instead of recomputing them; only the PPO part runs")
@@ -320,7 +331,7 @@ def main() -> None:
                 plan[level, task] = ppo_runs(task, level, reference(task, degrade(synth_clip(task), "offset", level, rng)),
                                              args.ppo_seeds, args.ppo_out, args.ppo_timesteps,
                                              gt_ref=load_reference(task), gt_out=args.ppo_gt_out,
-                                             results=args.ppo_results)
+                                             results=args.ppo_results, gt_results=args.ppo_gt_results)
         ppo = threading.Thread(target=lambda: ppo_sr.update(
             run_ppo([r for runs in plan.values() for r in runs], args.ppo_workers, pool=True)))
         ppo.start()
@@ -368,7 +379,7 @@ def main() -> None:
     default = ap.parse_args([])
     ppo_flags = "" if not args.ppo else " --ppo" + "".join(
         f" --{name.replace('_', '-')} {' '.join(map(str, v)) if isinstance(v, list) else v}"
-        for name in ("ppo_tasks", "ppo_seeds", "ppo_levels", "ppo_timesteps")
+        for name in ("ppo_tasks", "ppo_seeds", "ppo_levels", "ppo_timesteps", "ppo_results", "ppo_gt_results")
         if (v := getattr(args, name)) != getattr(default, name))
     if args.tasks != default.tasks:
         ppo_flags += " --tasks " + " ".join(args.tasks)

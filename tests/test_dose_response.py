@@ -204,6 +204,10 @@ def test_ppo_part_writes_its_rows_where_asked(dr, clip, tmp_path):
     ref = dr.reference("relocate_mug", dr.degrade(clip, "offset", 10.0, np.random.default_rng(0)))
     runs = dr.ppo_runs("relocate_mug", 10.0, ref, 1, tmp_path, results=tmp_path / "committed.csv")
     assert runs[0].results == tmp_path / "committed.csv" and Path(runs[0].source).parent == tmp_path / "refs"
+    base = dr.reference("relocate_mug", clip)
+    gt = dr.ppo_runs("relocate_mug", 0.0, base, 1, tmp_path, gt_ref=base, gt_out=tmp_path / "grid",
+                     results=tmp_path / "committed.csv", gt_results=tmp_path / "grid_rows.csv")
+    assert (gt[0].source, gt[0].out, gt[0].results) == ("gt", tmp_path / "grid", tmp_path / "grid_rows.csv")
 
 
 def test_replay_rows_read_back_in_level_order_without_ppo_columns(dr, tmp_path):
