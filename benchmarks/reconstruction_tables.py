@@ -23,10 +23,12 @@ missing); one seed gives the value alone. The provenance line names the commit, 
 number of test clips and the missing runs.
 
 Runs: OUT/<variant>-sg<window>-seed<seed> (e.g. full-sg11-seed0, w_o_geometric-sg0-seed2) holds the training
-run, its TrainConfig (train_config.json) and its scores (rec/metrics.json). A run whose metrics.json exists is
-skipped, an interrupted one resumes from its checkpoint, and a run directory recorded with another configuration
-(e.g. other `--steps`) is refused rather than mixed in. `--runs` restricts training to some variants; the tables
-always show every variant, from the finished runs under OUT. `--max-clips` trains on fewer clips (smoke tests:
+run, its TrainConfig (train_config.json) and its scores (rec/metrics.json); once scored, that record and its
+physics_stats.npz are also kept under `--results` (default leaderboards/results/ablations/<run>, committed: run
+directories do not outlive a checkout, so a fresh one resumes the grid from them). A run whose metrics.json exists
+in either place is skipped, an interrupted one resumes from its checkpoint, and a run recorded with another
+configuration (e.g. other `--steps`) is refused rather than mixed in. `--runs` restricts training to some
+variants; the tables always show every variant, from the finished runs. `--max-clips` trains on fewer clips (smoke tests:
 the test split is always scored whole). Writes `--leaderboard`/reconstruction_ablations_synth.md and `.csv`.
 """
 from __future__ import annotations
@@ -113,6 +115,9 @@ class TablesConfig:
     max_clips: int | None = _opt("train on at most this many training clips (smoke tests; the test split is "
                                  "always scored whole)", default=None)
     out: Path = _opt("root of the run directories", default=Path("runs/tables"))
+    results: Path = _opt("where each finished run's record is kept (train_config.json, rec/metrics.json, "
+                         "physics_stats.npz; committed, so that a fresh checkout resumes the grid)",
+                         default=Path("leaderboards/results/ablations"))
     leaderboard: Path = _opt("directory of the written tables", default=Path("leaderboards"))
 
     def __post_init__(self) -> None:
@@ -188,11 +193,12 @@ def plain_config(cfg: TrainConfig) -> dict[str, Any]:
     return {k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items() if k != "out"}
 
 
-def check_run_config(run: Run) -> bool:
-    """Whether `run`'s directory records a TrainConfig (train_config.json); raises ValidationError when it
-    records another configuration than `run.config`. A field the record lacks (added to TrainConfig after the run
-    trained) counts as its default: a new field's default keeps the behaviour the run trained with."""
-    path = Path(run.config.out) / "train_config.json"
+def check_run_config(run: Run, directory: Path | None = None) -> bool:
+    """Whether `run`'s directory (or `directory`, a kept record of it) records a TrainConfig (train_config.json);
+    raises ValidationError when it records another configuration than `run.config`. A field the record lacks
+    (added to TrainConfig after the run trained) counts as its default: a new field's default keeps the behaviour
+    the run trained with."""
+    path = Path(run.config.out if directory is None else directory) / "train_config.json"
     if not path.is_file():
         return False
     recorded = {**plain_config(TrainConfig()), **json.loads(path.read_text())}
@@ -205,18 +211,38 @@ def check_run_config(run: Run) -> bool:
     return True
 
 
-def _metrics_path(run: Run) -> Path:
-    return Path(run.config.out) / "rec" / "metrics.json"
+KEPT = ("train_config.json", "rec/metrics.json", "physics_stats.npz")
+"""A finished run's record, copied to `TablesConfig.results/<run name>/` (kilobytes; the checkpoint stays)."""
 
 
-def load_results(grid: Iterable[Run]) -> dict[str, dict]:
-    """{run name: its metrics.json} of the finished runs of `grid` (each checked by `check_run_config`)."""
+def finished_dir(run: Run, kept: Path | None = None) -> Path | None:
+    """The directory holding `run`'s scores (rec/metrics.json): its run directory, else its kept record under
+    `kept`; None when it has not finished."""
+    for d in (Path(run.config.out), None if kept is None else kept / run.name):
+        if d is not None and (d / "rec" / "metrics.json").is_file():
+            return d
+    return None
+
+
+def keep_run(run: Run, kept: Path) -> None:
+    """Copy the record (`KEPT`) of a finished run directory to `kept/<run name>/` (atomic writes)."""
+    for name in KEPT:
+        src = Path(run.config.out) / name
+        if src.is_file():
+            data = src.read_bytes()
+            atomic_write_bytes(kept / run.name / name, lambda f, data=data: f.write(data))
+
+
+def load_results(grid: Iterable[Run], kept: Path | None = None) -> dict[str, dict]:
+    """{run name: its metrics.json} of the finished runs of `grid`, from their run directories or their kept
+    records under `kept` (each checked by `check_run_config`)."""
     results = {}
     for run in grid:
-        if _metrics_path(run).is_file():
-            if not check_run_config(run):
-                raise MissingFileError(f"{run.config.out}: scored but has no train_config.json; delete it to rerun")
-            results[run.name] = json.loads(_metrics_path(run).read_text())
+        d = finished_dir(run, kept)
+        if d is not None:
+            if not check_run_config(run, d):
+                raise MissingFileError(f"{d}: scored but has no train_config.json; delete it to rerun")
+            results[run.name] = json.loads((d / "rec" / "metrics.json").read_text())
     return results
 
 
@@ -385,7 +411,7 @@ def _train_and_score(todo: Sequence[Run], cfg: TablesConfig, estimates: Path) ->
     from dhoi_bench.core.model.train import CKPT_NAME, WindowDataset, train
     from dhoi_bench.training import build_pairs, build_physics
 
-    pending = [r for r in todo if not _metrics_path(r).is_file()]
+    pending = [r for r in todo if finished_dir(r, cfg.results) is None]
     for _, group in itertools.groupby(pending, key=lambda r: tuple(getattr(r.config, f) for f in PAIR_FIELDS)):
         group = list(group)
         pairs, clips = build_pairs(group[0].config)
@@ -398,6 +424,7 @@ def _train_and_score(todo: Sequence[Run], cfg: TablesConfig, estimates: Path) ->
             physics, run_pairs = build_physics(run.config, pairs, clips, physics_cache)
             train(run.config, WindowDataset(run_pairs, run.config.window, run.config.stride), physics=physics)
             _score(cfg, estimates, Path(run.config.out) / CKPT_NAME, Path(run.config.out) / "rec")
+            keep_run(run, cfg.results)
 
 
 def variant_priors(base: TrainConfig) -> dict[str, PriorConfig]:
@@ -498,7 +525,10 @@ def run(cfg: TablesConfig) -> list[Path]:
     shipped = _score(cfg, estimates, None, cfg.out / "shipped")
     if not cfg.tables_only:
         _train_and_score(select_runs(grid, cfg.runs), cfg, estimates)
-    results = load_results(grid)
+    for r in grid:  # finished before their records were kept
+        if finished_dir(r) is not None and not (cfg.results / r.name / "rec" / "metrics.json").is_file():
+            keep_run(r, cfg.results)
+    results = load_results(grid, cfg.results)
     baselines = baseline_rows(shipped)
     sections = [Section("Main: the shipped checkpoint", "main", None,
                         (*baselines, single_row("DynamicHOI (shipped checkpoint)", shipped["rows"][MODEL_ROW])))]
@@ -509,7 +539,7 @@ def run(cfg: TablesConfig) -> list[Path]:
              f"inference: {shipped['inference_fps']:.0f} refined frames/s on this machine (features excluded)."]
     full = next((r for r in grid if r.variants[0] == "full" and r.name in results), None)
     if full is not None:
-        a = act_optimum(cfg.root, estimates, Path(full.config.out) / "physics_stats.npz")
+        a = act_optimum(cfg.root, estimates, finished_dir(full, cfg.results) / "physics_stats.npz")
         notes.append(f"Where L_act puts its optimum (the prior run {full.name} fitted, mean over the test clips): "
                      f"truth {a['truth']:.2f}, input estimates {a['input']:.2f}, truth without contact forces "
                      f"{a['truth_without_contact']:.2f}.")

@@ -8,6 +8,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import shutil
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -222,3 +223,23 @@ def test_distribution_priors_follow_the_variants(rt, base):
     assert list(priors) == ["Student-t, fitted nu", "fixed nu=5", "Gaussian", "Laplace", "Cauchy"]
     assert (priors["fixed nu=5"].family, priors["fixed nu=5"].nu) == ("student_t_fixed_nu", 5.0)
     assert priors["Student-t, fitted nu"].family == "student_t" and priors["Cauchy"].family == "cauchy"
+
+
+def test_a_kept_record_finishes_a_run_in_a_fresh_checkout(rt, base, tmp_path):
+    run = rt.run_grid(base, rt.VARIANTS[:1], (11,), (0,), tmp_path / "runs")[0]
+    kept = tmp_path / "kept"
+    assert rt.finished_dir(run, kept) is None and rt.load_results([run], kept) == {}
+    d = Path(run.config.out)
+    (d / "rec").mkdir(parents=True)
+    (d / "train_config.json").write_text(json.dumps(rt.plain_config(run.config)))
+    (d / "rec" / "metrics.json").write_text(json.dumps(_metrics(7.0)))
+    (d / "checkpoint.pt").write_bytes(b"large")
+    rt.keep_run(run, kept)
+    assert sorted(p.relative_to(kept).as_posix() for p in kept.rglob("*") if p.is_file()) == [
+        f"{run.name}/rec/metrics.json", f"{run.name}/train_config.json"]  # no checkpoint; no stats in this run
+    shutil.rmtree(d)  # the run directory is gone (a fresh checkout): the kept record still counts
+    assert rt.finished_dir(run, kept) == kept / run.name
+    assert rt.load_results([run], kept)[run.name] == _metrics(7.0)
+    other = replace(run, config=replace(run.config, steps=500))
+    with pytest.raises(ValidationError, match="this grid asks steps=500"):
+        rt.load_results([other], kept)
