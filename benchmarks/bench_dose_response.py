@@ -26,8 +26,9 @@ axis on `--ppo-tasks` with `--ppo-seeds` seeds (~5 min per run on a free core), 
 The degraded references are saved under `--ppo-out` (`refs/<task>-offset<level>mm-<content hash>.npz`) and each
 run appends its row to `--ppo-results` (default `--ppo-out/policy.csv`) as `dhoi-bench sweep` does, so an
 interrupted benchmark resumes: finished runs are skipped, an unfinished one continues from its checkpoint. The
-committed PPO rows are `leaderboards/results/dose_response_ppo.csv` (pass it as `--ppo-results` to reuse them; a
-row is matched by its config hash, which names the reference by content, so a changed reference trains again). The
+committed PPO rows are `leaderboards/results/dose_response/policy.csv` (pass it as `--ppo-results` to reuse
+them; a row is matched by its config hash, which names the reference by content, so a changed reference trains
+again; not directly under leaderboards/results, whose CSVs are the policy grid's). The
 unperturbed level's reference is the ground-truth reference itself (checked by content), so it trains as the `gt`
 source; with `--ppo-gt-out` naming the policy grid's run directory its runs are the grid's `gt` runs and their rows
 are reused (`--ppo-gt-results leaderboards/results/policy.csv`: the committed grid's rows). The PPO runs train in
@@ -38,7 +39,7 @@ computed), so that adding the PPO column does not rerun the ~70 core-minutes of 
 the committed rows (no training):
 
     .venv/bin/python benchmarks/bench_dose_response.py --ppo --ppo-gt-out runs/grid3 \
-        --ppo-gt-results leaderboards/results/policy.csv --ppo-results leaderboards/results/dose_response_ppo.csv \
+        --ppo-gt-results leaderboards/results/policy.csv --ppo-results leaderboards/results/dose_response/policy.csv \
         --replay-from leaderboards/dose_response_synth.csv
 
     .venv/bin/python benchmarks/bench_dose_response.py [--draws 3] [--episodes 10] [--ppo [--ppo-workers 2]]
@@ -294,7 +295,7 @@ def main() -> None:
     ap.add_argument("--ppo-out", type=Path, default=Path("runs/dose_response_ppo"),
                     help="degraded references, run directories and the PPO results CSV (resumable)")
     ap.add_argument("--ppo-results", type=Path, default=None,
-                    help="the PPO results CSV (default --ppo-out/policy.csv; leaderboards/results/dose_response_ppo.csv "
+                    help="the PPO results CSV (default --ppo-out/policy.csv; leaderboards/results/dose_response/policy.csv "
                          "holds the committed rows)")
     ap.add_argument("--ppo-gt-results", type=Path, default=None,
                     help="the results CSV holding the gt runs' rows (default --ppo-gt-out/policy.csv; the committed "

@@ -5,7 +5,8 @@ Glossary: B budgets, S seeds, K tasks, E periodic evaluations of one run. Budget
 steps; success is in percent in the tables.
 
 A run is a policy results row (the last one of its `dhoi_bench.results.RUN_KEY`). Its periodic evaluations are
-`RUNS/<task>/<source label>/seed<S>-<config hash>/evaluations.csv` (`dhoi_bench.rl`; columns
+`RUNS/<task>/<source label>/seed<S>-<config hash>/evaluations.csv` (`dhoi_bench.rl`), or where that run directory
+is gone, the copy kept beside the results, `RESULTS/evaluations/<same path>` (`dhoi_bench.rl.keep_evaluations`; columns
 `dhoi_bench.results.EVALUATION_COLUMNS`; RUNS is `dhoi-bench rl --out`, default `runs/rl`). Its success at budget
 b is the SR of the last periodic evaluation at or before b + slack steps (`select_evaluation`), for the budgets b
 up to the run's own budget (`timesteps`) only: a 200k-step run says nothing about 1M steps. The slack (default
@@ -146,6 +147,8 @@ def load_budget(results: Path, runs: Path, cfg: BudgetConfig = BudgetConfig(),
     if rows:
         for row in runs_df.astype(object).to_dict("records"):
             path = evaluations_path(runs, row)
+            if not path.is_file() and evaluations_path(results / "evaluations", row).is_file():
+                path = evaluations_path(results / "evaluations", row)  # kept beside the results (`rl.keep_evaluations`)
             if not path.is_file():
                 missing.append(path)
                 continue

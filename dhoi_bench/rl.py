@@ -443,5 +443,18 @@ def train_policy(cfg: RlConfig, hp: PpoSettings = PpoSettings(), results: Path |
            "timesteps": cfg.timesteps, "timesteps_run": int(model.num_timesteps), "wall_time_s": wall0 + time.perf_counter() - t_start, "commit": git_commit(),
            "config_hash": config_hash(cfg, hp), "sr10": res["sr10"], "sr5": res["sr5"], "sr3": res["sr3"],
            "eval_episodes": cfg.eval_episodes}
-    append_result_row(Path(results) if results is not None else Path(cfg.results), row)
+    results = Path(results) if results is not None else Path(cfg.results)
+    append_result_row(results, row)
+    keep_evaluations(rdir / "evaluations.csv", results, row)
     return row
+
+
+def keep_evaluations(path: Path, results: Path, row: dict[str, Any]) -> None:
+    """Copy a finished run's periodic evaluations (`path`) beside its results CSV, to
+    `<results dir>/evaluations/<task>/<source label>/seed<S>-<config hash>/evaluations.csv` (the run directory's
+    layout: `dhoi_bench.budget` reads it when the run directory is gone, e.g. in a fresh clone of committed rows)."""
+    if path.is_file():
+        data = path.read_bytes()
+        dest = (results.parent / "evaluations" / row["task"] / source_label(row["source"])
+                / f"seed{row['seed']}-{row['config_hash']}" / "evaluations.csv")
+        atomic_write_bytes(dest, lambda f: f.write(data))

@@ -213,3 +213,20 @@ def test_bad_leaderboard_options_are_one_line_errors(tmp_path, capsys, argv, nee
     assert main(["leaderboard", "--results", str(tmp_path), "--out", str(tmp_path / "out"), *argv]) == 2
     err = capsys.readouterr().err
     assert err.startswith("dhoi-bench: error: ") and needle in err and err.count("\n") == 1
+
+
+def test_evaluations_kept_beside_the_results_stand_in_for_a_removed_run_directory(fixture, tmp_path):
+    import shutil
+
+    from dhoi_bench.rl import keep_evaluations
+
+    results, runs = fixture
+    full = load_budget(results, runs, BudgetConfig((100_000, 300_000)))
+    for row in csv.DictReader(open(results / "policy.csv")):
+        row["seed"] = int(row["seed"])
+        keep_evaluations(evaluations_path(runs, row), results / "policy.csv", row)  # no-op for the row without a run
+    kept = sorted(p.relative_to(results).as_posix() for p in results.rglob("evaluations.csv"))
+    assert len(kept) == 9 and all(p.startswith("evaluations/relocate_") for p in kept)
+    shutil.rmtree(runs)
+    again = load_budget(results, runs, BudgetConfig((100_000, 300_000)))
+    assert again.frame.equals(full.frame) and len(again.missing) == len(full.missing) == 1

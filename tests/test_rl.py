@@ -60,6 +60,9 @@ def test_tiny_run_writes_a_valid_results_row(tiny_run):
     assert [int(e["timesteps"]) for e in evals] == [128, 256]
     assert list(evals[0]) == ["timesteps", "sr10", "sr5", "sr3", "episodes"]  # dhoi_bench.results.EVALUATION_COLUMNS
     assert [int(e["episodes"]) for e in evals] == [TINY.eval_episodes] * 2
+    # kept beside the results CSV in the run directory's layout, for the budget table once runs/ is gone
+    kept = Path(cfg.results).parent / "evaluations" / rdir.relative_to(cfg.out) / "evaluations.csv"
+    assert kept.read_bytes() == (rdir / "evaluations.csv").read_bytes()
 
 
 def test_evaluation_reproduces_the_row_from_the_checkpoint(tiny_run):
