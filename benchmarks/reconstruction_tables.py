@@ -26,7 +26,8 @@ Runs: OUT/<variant>-sg<window>-seed<seed> (e.g. full-sg11-seed0, w_o_geometric-s
 run, its TrainConfig (train_config.json) and its scores (rec/metrics.json); once scored, that record and its
 physics_stats.npz are also kept under `--results` (default leaderboards/results/ablations/<run>, committed: run
 directories do not outlive a checkout, so a fresh one resumes the grid from them). A run whose metrics.json exists
-in either place is skipped, an interrupted one resumes from its checkpoint, and a run recorded with another
+in either place is skipped (checked again before each run, so parts of the grid may run as parallel processes,
+e.g. one per `--seeds` value), an interrupted one resumes from its checkpoint, and a run recorded with another
 configuration (e.g. other `--steps`) is refused rather than mixed in. `--runs` restricts training to some
 variants; the tables always show every variant, from the finished runs. `--max-clips` trains on fewer clips (smoke tests:
 the test split is always scored whole). Writes `--leaderboard`/reconstruction_ablations_synth.md and `.csv`.
@@ -417,6 +418,8 @@ def _train_and_score(todo: Sequence[Run], cfg: TablesConfig, estimates: Path) ->
         pairs, clips = build_pairs(group[0].config)
         physics_cache: dict = {}
         for run in group:
+            if finished_dir(run, cfg.results) is not None:  # finished meanwhile by another part of the grid
+                continue
             print(f"run {run.name} ({', '.join(run.variants)})", flush=True)
             if not check_run_config(run):
                 text = json.dumps(plain_config(run.config), indent=2, sort_keys=True)

@@ -243,3 +243,34 @@ def test_a_kept_record_finishes_a_run_in_a_fresh_checkout(rt, base, tmp_path):
     other = replace(run, config=replace(run.config, steps=500))
     with pytest.raises(ValidationError, match="this grid asks steps=500"):
         rt.load_results([other], kept)
+
+
+def test_a_run_finished_meanwhile_by_another_part_of_the_grid_is_not_trained_again(rt, base, tmp_path,
+                                                                                   monkeypatch):
+    import dhoi_bench.core.model.train as train_mod
+    import dhoi_bench.training as training
+
+    first, second = rt.run_grid(base, rt.VARIANTS[:2], (0,), (0,), tmp_path / "runs")
+    kept = tmp_path / "kept"
+    trained = []
+
+    def fake_train(cfg, dataset, physics=None):
+        trained.append(Path(cfg.out).name)
+        if Path(cfg.out).name == first.name:  # meanwhile another process finishes (and keeps) the second run
+            (kept / second.name / "rec").mkdir(parents=True)
+            (kept / second.name / "train_config.json").write_text(json.dumps(rt.plain_config(second.config)))
+            (kept / second.name / "rec" / "metrics.json").write_text(json.dumps(_metrics(3.0)))
+
+    def fake_score(cfg, estimates, checkpoint, out):
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "metrics.json").write_text(json.dumps(_metrics(5.0)))
+        return _metrics(5.0)
+
+    monkeypatch.setattr(training, "build_pairs", lambda cfg: ([], []))
+    monkeypatch.setattr(training, "build_physics", lambda cfg, pairs, clips, cache=None: (None, pairs))
+    monkeypatch.setattr(train_mod, "WindowDataset", lambda pairs, window, stride: pairs)
+    monkeypatch.setattr(train_mod, "train", fake_train)
+    monkeypatch.setattr(rt, "_score", fake_score)
+    rt._train_and_score([first, second], rt.TablesConfig(out=tmp_path / "runs", results=kept), tmp_path / "est")
+    assert trained == [first.name]
+    assert rt.load_results([first, second], kept) == {first.name: _metrics(5.0), second.name: _metrics(3.0)}
