@@ -27,7 +27,7 @@ run, its TrainConfig (train_config.json) and its scores (rec/metrics.json); once
 physics_stats.npz are also kept under `--results` (default leaderboards/results/ablations/<run>, committed: run
 directories do not outlive a checkout, so a fresh one resumes the grid from them). A run whose metrics.json exists
 in either place is skipped (checked again before each run, so parts of the grid may run as parallel processes,
-e.g. one per `--seeds` value), an interrupted one resumes from its checkpoint, and a run recorded with another
+e.g. one per `--seeds` value, each with `--train-only`, then one `--tables-only`), an interrupted one resumes from its checkpoint, and a run recorded with another
 configuration (e.g. other `--steps`) is refused rather than mixed in. `--runs` restricts training to some
 variants; the tables always show every variant, from the finished runs. `--max-clips` trains on fewer clips (smoke tests:
 the test split is always scored whole). Writes `--leaderboard`/reconstruction_ablations_synth.md and `.csv`.
@@ -113,6 +113,8 @@ class TablesConfig:
                                         "run): " + ", ".join(f'"{n}"' for n in VARIANT_NAMES), default=None)
     tables_only: bool = _opt("train nothing: write the tables from the finished runs (a grid run in parts)",
                              default=False)
+    train_only: bool = _opt("train and keep the finished runs' records, write no tables (parts of a grid run side "
+                            "by side; write the tables once with --tables-only)", default=False)
     max_clips: int | None = _opt("train on at most this many training clips (smoke tests; the test split is "
                                  "always scored whole)", default=None)
     out: Path = _opt("root of the run directories", default=Path("runs/tables"))
@@ -137,6 +139,8 @@ class TablesConfig:
         if unknown:
             raise ValidationError(f"--runs: unknown variant {unknown[0]!r}; expected some of: "
                                   + ", ".join(repr(n) for n in VARIANT_NAMES))
+        if self.tables_only and self.train_only:
+            raise ValidationError("--tables-only and --train-only: expected at most one of them")
         if self.max_clips is not None and self.max_clips <= 0:
             raise ValidationError(f"--max-clips: got {self.max_clips}, expected a positive number of clips")
 
@@ -496,11 +500,11 @@ def act_optimum(root: Path, estimates: Path, stats_path: Path) -> dict[str, floa
 
 def command_line(cfg: TablesConfig) -> str:
     """The command that regenerates `cfg`'s tables: the script with the options that differ from the defaults,
-    less --runs and --tables-only (they only limit what one invocation trains)."""
+    less --runs, --tables-only and --train-only (they only limit what one invocation does)."""
     default, parts = TablesConfig(), [".venv/bin/python benchmarks/reconstruction_tables.py"]
     for f in fields(TablesConfig):
         value = getattr(cfg, f.name)
-        if f.name not in ("runs", "tables_only") and value != getattr(default, f.name):
+        if f.name not in ("runs", "tables_only", "train_only") and value != getattr(default, f.name):
             parts.append(f"--{f.name.replace('_', '-')} " + (" ".join(map(str, value)) if isinstance(value, tuple)
                                                            else str(value)))
     return " ".join(parts)
@@ -516,7 +520,8 @@ def parse_args(argv: Sequence[str] | None = None) -> TablesConfig:
 
 
 def run(cfg: TablesConfig) -> list[Path]:
-    """Score the shipped checkpoint, train and score the runs, write the tables; returns the written files."""
+    """Score the shipped checkpoint, train and score the runs, write the tables; returns the written files (none
+    with `cfg.train_only`)."""
     from dhoi_bench.rl import git_commit
 
     if not cfg.features.is_dir():
@@ -531,6 +536,8 @@ def run(cfg: TablesConfig) -> list[Path]:
     for r in grid:  # finished before their records were kept
         if finished_dir(r) is not None and not (cfg.results / r.name / "rec" / "metrics.json").is_file():
             keep_run(r, cfg.results)
+    if cfg.train_only:
+        return []
     results = load_results(grid, cfg.results)
     baselines = baseline_rows(shipped)
     sections = [Section("Main: the shipped checkpoint", "main", None,

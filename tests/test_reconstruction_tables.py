@@ -108,8 +108,11 @@ def test_options_parse_into_the_config_and_are_validated(rt):
     assert rt.command_line(cfg).endswith("--steps 50 --seeds 3 --filters 0 --max-clips 4")
     only = rt.parse_args(["--tables-only", "--seeds", "3"])
     assert only.tables_only and rt.command_line(only).endswith("reconstruction_tables.py --seeds 3")
+    part = rt.parse_args(["--train-only", "--seeds", "3"])
+    assert part.train_only and rt.command_line(part).endswith("reconstruction_tables.py --seeds 3")
     for bad, msg in (({"runs": ("fulll",)}, "unknown variant 'fulll'"), ({"filters": (10,)}, "odd window"),
-                     ({"seeds": (0, 0)}, "distinct"), ({"steps": 0}, "positive")):
+                     ({"seeds": (0, 0)}, "distinct"), ({"steps": 0}, "positive"),
+                     ({"tables_only": True, "train_only": True}, "at most one")):
         with pytest.raises(ValidationError, match=msg):
             rt.TablesConfig(**bad)
 
@@ -274,3 +277,15 @@ def test_a_run_finished_meanwhile_by_another_part_of_the_grid_is_not_trained_aga
     rt._train_and_score([first, second], rt.TablesConfig(out=tmp_path / "runs", results=kept), tmp_path / "est")
     assert trained == [first.name]
     assert rt.load_results([first, second], kept) == {first.name: _metrics(5.0), second.name: _metrics(3.0)}
+
+
+def test_train_only_trains_and_keeps_records_but_writes_no_tables(rt, tmp_path, monkeypatch):
+    (tmp_path / "features").mkdir()
+    trained = []
+    monkeypatch.setattr(rt, "_estimates", lambda root, path: path)
+    monkeypatch.setattr(rt, "_score", lambda cfg, estimates, checkpoint, out: _metrics(5.0))
+    monkeypatch.setattr(rt, "_train_and_score", lambda todo, cfg, estimates: trained.extend(r.name for r in todo))
+    cfg = rt.TablesConfig(features=tmp_path / "features", out=tmp_path / "runs", results=tmp_path / "kept",
+                          leaderboard=tmp_path / "lb", runs=("L_diff",), seeds=(0,), filters=(0,), train_only=True)
+    assert rt.run(cfg) == []
+    assert trained == ["l_diff-sg0-seed0"] and not (tmp_path / "lb").exists()
