@@ -147,7 +147,9 @@ def read_labels(path: Path, keys: Sequence[str] = ("seg", "pose_y", "pose_m", "j
 
 
 # ------------------------------------------------------------------------------------------------ hand decoding
-def _pca_basis(hand_model) -> tuple[np.ndarray, np.ndarray]:
+def pca_basis(hand_model) -> tuple[np.ndarray, np.ndarray]:
+    """(hands_components (45, 45), hands_mean (45,)) of a MANO model: a `ManoModel`'s own, or a `ManoLayer`'s read
+    back through `pca_to_full`."""
     if hasattr(hand_model, "hands_components"):
         return (np.asarray(hand_model.hands_components, dtype=np.float64),
                 np.asarray(hand_model.hands_mean, dtype=np.float64))
@@ -369,7 +371,7 @@ class DexYCB:
 
     def _pca(self, side: str) -> tuple[np.ndarray, np.ndarray]:
         if side in self._hand_models:
-            return _pca_basis(self._hand_models[side])
+            return pca_basis(self._hand_models[side])
         return _mano_pca(None if self.mano_dir is None else str(self.mano_dir), side)
 
     # ---------------------------------------------------------------------------------------- one clip
@@ -453,4 +455,4 @@ def _mano_pca(mano_dir: str | None, side: str) -> tuple[np.ndarray, np.ndarray]:
             raise MissingFileError(f"MANO model not found: {path} (pass --mano-dir with MANO_RIGHT.pkl / "
                                    "MANO_LEFT.pkl from mano.is.tue.mpg.de, or leave it out for the bundled hand)")
         model = load_mano(path, side=side)
-    return _pca_basis(model)
+    return pca_basis(model)

@@ -53,6 +53,7 @@ import numpy as np
 import torch
 import yaml
 
+from dhoi_bench.core.data.dexycb import pca_basis
 from dhoi_bench.core.files import current_umask
 from dhoi_bench.core.errors import ShapeError, ValidationError
 from dhoi_bench.core.rotations import axis_angle_to_matrix, matrix_to_axis_angle, matrix_to_quat
@@ -137,17 +138,6 @@ def mano_calib_id(subject_dir: str) -> str:
 
 
 # ------------------------------------------------------------------------------------------------ hand model
-def _pca_basis(hand_model) -> tuple[np.ndarray, np.ndarray]:
-    """(hands_components (45,45), hands_mean (45,)) from a ManoLayer (via pca_to_full) or a ManoModel."""
-    if hasattr(hand_model, "hands_components"):
-        return (np.asarray(hand_model.hands_components, dtype=np.float64),
-                np.asarray(hand_model.hands_mean, dtype=np.float64))
-    eye = torch.cat([torch.zeros(1, 45, dtype=torch.float64), torch.eye(45, dtype=torch.float64)])
-    with torch.no_grad():
-        full = hand_model.pca_to_full(eye, flat_hand_mean=False).double().numpy()
-    return full[1:] - full[:1], full[0]
-
-
 def _faces(hand_model) -> np.ndarray:
     for obj in (hand_model, getattr(hand_model, "model", None)):
         faces = getattr(obj, "faces", None) if obj is not None else None
@@ -240,7 +230,7 @@ def write_sequence(root: str | os.PathLike, seq, hand_model, render: bool = True
     pose = np.asarray(seq.mano_pose, dtype=np.float64)            # (F, 48)
     trans_w = np.asarray(seq.mano_trans, dtype=np.float64)        # (F, 3)
     betas = np.asarray(seq.betas, dtype=np.float64)               # (10,)
-    components, mean = _pca_basis(hand_model)
+    components, mean = pca_basis(hand_model)
     coeffs = pose_to_pca(pose[:, 3:], components, mean)           # (F, 45)
     with torch.no_grad():
         tb = torch.as_tensor(betas).expand(F, 10)

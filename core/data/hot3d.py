@@ -458,19 +458,13 @@ def object_model_path(models_dir: str | os.PathLike, bop_id: int) -> Path:
 def load_object_model(models_dir: str | os.PathLike, bop_id: int):
     """The trimesh [m] of object `bop_id` from `object_model_path` (geometry only: the glTF scene's meshes
     concatenated, vertices merged). `MissingFileError` / `FormatError` naming the file."""
-    import trimesh
+    from dhoi_bench.core.world.objects import read_mesh
 
     path = object_model_path(models_dir, bop_id)
     if not path.is_file():
         raise MissingFileError(f"HOT3D object model not found: {path} (HOT3D-Clips object_models_eval/ or "
                                "object_models/; pass its folder with --models)")
-    try:
-        mesh = trimesh.load(path, force="mesh", skip_materials=True)
-    except Exception as exc:  # trimesh raises many types on a broken file
-        raise FormatError(f"{path}: cannot be read as a mesh ({exc})") from exc
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise FormatError(f"{path}: holds no triangles")
-    return trimesh.Trimesh(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces), process=True)
+    return read_mesh(path)
 
 
 def model_symmetric(models_dir: str | os.PathLike, bop_id: int) -> bool:

@@ -54,7 +54,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from dhoi_bench.core.data.dexycb_writer import HAND_LABEL, _pca_basis, object_color, pose_to_pca, skin_color
+from dhoi_bench.core.data.dexycb import pca_basis
+from dhoi_bench.core.data.dexycb_writer import HAND_LABEL, object_color, pose_to_pca, skin_color
 from dhoi_bench.core.errors import ShapeError, ValidationError
 from dhoi_bench.core.files import atomic_write_bytes
 from dhoi_bench.core.rotations import matrix_to_quat
@@ -204,7 +205,7 @@ def write_clip(root: str | os.PathLike, seq, camera, hand_model, render: bool = 
     pose = np.asarray(seq.mano_pose, dtype=np.float64)                  # (F, 48) world, flat-hand zero
     trans = np.asarray(seq.mano_trans, dtype=np.float64)                # (F, 3) smplx transl
     betas = np.asarray(seq.betas, dtype=np.float64)
-    components, mean = _pca_basis(hand_model)
+    components, mean = pca_basis(hand_model)
     thetas = pose_to_pca(pose[:, 3:], components, mean)                  # (F, 45)
     T_wo = np.asarray(seq.object_pose, dtype=np.float64)
     T_wc = np.asarray(camera.T_world_cam, dtype=np.float64)

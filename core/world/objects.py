@@ -370,6 +370,12 @@ def procedural_mesh(name: str) -> trimesh.Trimesh:
 
 @functools.lru_cache(maxsize=64)
 def _load_real_cached(path: str, mtime_ns: int) -> trimesh.Trimesh:
+    return read_mesh(path)
+
+
+def read_mesh(path: str | os.PathLike) -> trimesh.Trimesh:
+    """The triangles of a mesh file [file units] as one `trimesh.Trimesh`: scenes concatenated, geometry only, vertices
+    merged. `FormatError` naming the file when it cannot be read or holds no triangles."""
     try:
         mesh = trimesh.load(path, force="mesh", skip_materials=True)
     except Exception as exc:  # trimesh raises many types on a broken file

@@ -61,36 +61,16 @@ CONTACT_SPHERE = 0.006  # [m] radius of the robot's contact markers
 FOV_Y = np.radians(40.0)  # vertical field of view of the human panel's camera
 
 
-# --------------------------------------------------------------------------------------------- the human clip
-def _synth_clip(task: str) -> HOITrajectory:
-    """The task's built-in held-out clip, world frame, generated as `envs.tasks.synth_reference` does."""
-    from dhoi_bench.core.hand.mano import ManoLayer, load_mano
-    from dhoi_bench.core.world.synth import SynthConfig, make_camera_rig, make_sequence, sequence_to_trajectory
-    from dhoi_bench.envs.tasks import TASKS, synth_test_slot
-
-    cfg = SynthConfig()
-    subject, index = synth_test_slot(TASKS[task])
-    layers: dict = {}
-
-    def layer_for(side: str):
-        if side not in layers:
-            layers[side] = ManoLayer(load_mano(None, side=side)).double()
-        return layers[side]
-
-    cams = make_camera_rig(cfg, np.random.default_rng([cfg.seed, 7]))
-    return sequence_to_trajectory(make_sequence(cfg, layer_for, subject, index, TASKS[task], cams))
-
-
 def human_clip_and_reference(task: str, source: str, path: Path | None, clip_id: str | None):
     """(the clip as `HOITrajectory`, its `RobotReference`) of `source` for `task` (module docstring); `path` is
     `dhoi_bench.rl.resolve_source(source)` (None: the built-in held-out clip)."""
     from dhoi_bench.core.trajectory import load_source
-    from dhoi_bench.envs.tasks import TASKS, load_reference
+    from dhoi_bench.envs.tasks import TASKS, load_reference, synth_clip
 
     if path is None:
         if clip_id is not None:
             raise ValidationError("--clip-id: the gt source is the task's one built-in held-out clip; leave it out")
-        traj, ref = _synth_clip(task), load_reference(task)
+        traj, ref = synth_clip(task), load_reference(task)
     elif not path.is_dir():
         raise ValidationError(f"--source {source}: a RobotReference .npz has no human clip; give a trajectory "
                               "source directory or one of gt, input, smoothing, dynamichoi")
