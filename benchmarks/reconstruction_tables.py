@@ -216,8 +216,11 @@ def check_run_config(run: Run, directory: Path | None = None) -> bool:
     return True
 
 
-KEPT = ("train_config.json", "rec/metrics.json", "physics_stats.npz")
-"""A finished run's record, copied to `TablesConfig.results/<run name>/` (kilobytes; the checkpoint stays)."""
+KEPT = ("train_config.json", "rec/metrics.json", "physics_stats.npz", "physics_stats.prior.npz",
+        "physics_stats.prior_loaded.npz")
+"""A finished run's record, copied to `TablesConfig.results/<run name>/` (kilobytes; the checkpoint stays). The
+two prior files belong to physics_stats.npz (`PhysicsStats.load` reads them; the table's L_act optimum needs
+them)."""
 
 
 def finished_dir(run: Run, kept: Path | None = None) -> Path | None:

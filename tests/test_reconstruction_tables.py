@@ -248,6 +248,34 @@ def test_a_kept_record_finishes_a_run_in_a_fresh_checkout(rt, base, tmp_path):
         rt.load_results([other], kept)
 
 
+def test_a_kept_record_keeps_loadable_physics_statistics(rt, base, tmp_path):
+    """The table's L_act optimum loads the full run's PhysicsStats from its kept record: the record must hold
+    the two prior files that physics_stats.npz refers to."""
+    import numpy as np
+    import torch
+
+    from dhoi_bench.core.physics.physics_stats import PhysicsStats
+    from dhoi_bench.core.physics.prior import PriorConfig, fit_prior
+
+    run = rt.run_grid(base, rt.VARIANTS[:1], (11,), (0,), tmp_path / "runs")[0]
+    d = Path(run.config.out)
+    rng = np.random.default_rng(0)
+    stats = PhysicsStats(torch.ones(51), torch.ones(6), fit_prior(rng.standard_t(3.0, (200, 4)), PriorConfig()),
+                         act_mode="residual", act_forces="truth",
+                         prior_loaded=fit_prior(rng.normal(size=(200, 4)), PriorConfig()))
+    stats.save(d / "physics_stats.npz")
+    (d / "rec").mkdir(parents=True)
+    (d / "train_config.json").write_text(json.dumps(rt.plain_config(run.config)))
+    (d / "rec" / "metrics.json").write_text(json.dumps(_metrics(7.0)))
+    kept = tmp_path / "kept"
+    rt.keep_run(run, kept)
+    shutil.rmtree(d)
+    back = PhysicsStats.load(rt.finished_dir(run, kept) / "physics_stats.npz")
+    x = torch.as_tensor(rng.normal(size=(5, 4)))
+    assert torch.equal(back.prior.nll(x), stats.prior.nll(x))
+    assert torch.equal(back.prior_loaded.nll(x), stats.prior_loaded.nll(x))
+
+
 def test_a_run_finished_meanwhile_by_another_part_of_the_grid_is_not_trained_again(rt, base, tmp_path,
                                                                                    monkeypatch):
     import dhoi_bench.core.model.train as train_mod
