@@ -196,6 +196,9 @@ class ReconstructConfig:
     checkpoint: Path | None = _help("model checkpoint (the shipped one if omitted)", default=None)
     features: Path | None = _help("visual feature cache (`dhoi-bench data features`), needed by a checkpoint "
                                   "trained with grounding (ROOT/features if omitted)", default=None)
+    sampler: Literal["posterior", "renoise", "mean"] = _help(
+        "reverse-process sampler (core/model/diffusion.py): posterior (ResShift; seeded noise at every step), "
+        "renoise (DIP-Hand), mean (the posterior sampler without noise: deterministic)", default="posterior")
     out: Path = _help("output directory", default=Path("runs/reconstruct"))
     json: Path | None = _help("also write the metrics as JSON here", default=None)
 

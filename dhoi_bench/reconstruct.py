@@ -259,7 +259,7 @@ def reconstruct(cfg: ReconstructConfig) -> dict:
         conds.append(ClipCond(keypoints(data.mesh(clip.object_name)), feats, (clip.width, clip.height)))
     t0, frames, refined = time.perf_counter(), 0, []
     for cond, y in tqdm(list(zip(conds, inputs)), desc="DynamicHOI", unit="clip"):
-        refined.append(refine_clip(model, y, cond, diffusion))
+        refined.append(refine_clip(model, y, cond, diffusion, sampler=cfg.sampler))
         frames += y.num_frames
     fps = frames / (time.perf_counter() - t0)
 
@@ -272,7 +272,7 @@ def reconstruct(cfg: ReconstructConfig) -> dict:
     meta = {"dataset": cfg.dataset, "root": str(cfg.root or DEFAULT_ROOT), "split": data.split,
             "models": None if cfg.models is None else str(cfg.models), "checkpoint": ckpt.name,
             "estimates": str(cfg.estimates) if cfg.estimates else f"simulated:{cfg.estimator_profile or data.profile}",
-            "features": None if feat_dir is None else str(feat_dir)}
+            "features": None if feat_dir is None else str(feat_dir), "sampler": cfg.sampler}
     _write_source(out / "input", "input", "framewise estimates", inputs, meta)
     _write_source(out / "smoothing", "smoothing", "savitzky-golay", smoothed, {**meta, "window": window})
     _write_source(out / "dynamichoi", "dynamichoi", "DynamicHOI", refined, meta)

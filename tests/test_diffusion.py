@@ -87,7 +87,7 @@ def test_forward_noising_statistics():
     assert torch.equal(a, b)
 
 
-@pytest.mark.parametrize("sampler", ["posterior", "renoise"])
+@pytest.mark.parametrize("sampler", ["posterior", "renoise", "mean"])
 @pytest.mark.parametrize("steps", [1, 4, 6])
 def test_samplers_with_perfect_predictor_recover_x0(sampler, steps):
     d = Diffusion(DiffusionConfig(steps=steps))
@@ -111,6 +111,21 @@ def test_samplers_with_perfect_predictor_recover_x0(sampler, steps):
     a = d.sample(noisy, y, sampler=sampler, generator=torch.Generator().manual_seed(3))
     b = d.sample(noisy, y, sampler=sampler, generator=torch.Generator().manual_seed(3))
     assert torch.equal(a, b)
+
+
+def test_mean_sampler_is_the_posterior_sampler_without_noise(monkeypatch):
+    import dhoi_bench.core.model.diffusion as dm
+
+    d = Diffusion(DiffusionConfig(steps=4))
+    g = torch.Generator().manual_seed(2)
+    y = torch.randn(2, 6, STATE_DIM, generator=g)
+    w = torch.randn(STATE_DIM, STATE_DIM, generator=g, dtype=y.dtype) / STATE_DIM ** 0.5
+    den = lambda z, yy, n: yy + 0.3 * (z - yy) @ w + 0.01 * n[:, None, None]  # noqa: E731  depends on z and n
+    mean = d.sample(den, y, sampler="mean")
+    assert torch.equal(mean, d.sample(den, y, sampler="mean", generator=torch.Generator().manual_seed(9)))
+    assert not torch.allclose(mean, d.sample(den, y, generator=torch.Generator().manual_seed(9)))
+    monkeypatch.setattr(dm, "_randn", lambda like, generator: torch.zeros_like(like))
+    assert torch.allclose(mean, d.sample(den, y, sampler="posterior"), atol=1e-12, rtol=0)
 
 
 def test_posterior_matches_formula():

@@ -69,7 +69,10 @@ def test_grounding_checkpoint_needs_and_reads_features(tiny_split, tmp_path):
             str(tmp_path / "rec")]
     assert main(args) == 2  # trained with grounding, and ROOT/features does not exist: a clear error
     assert main(args + ["--features", str(feats)]) == 0
-    assert json.loads((tmp_path / "rec" / "metrics.json").read_text())["features"] == str(feats)
+    meta = json.loads((tmp_path / "rec" / "metrics.json").read_text())
+    assert meta["features"] == str(feats) and meta["sampler"] == "posterior"
+    assert main(args + ["--features", str(feats), "--sampler", "mean", "--out", str(tmp_path / "rec_mean")]) == 0
+    assert json.loads((tmp_path / "rec_mean" / "metrics.json").read_text())["sampler"] == "mean"
 
 
 def test_shipped_checkpoint_grounds_on_the_default_encoder():

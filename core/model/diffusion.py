@@ -27,6 +27,8 @@ Samplers (both start from x_N = y + kappa sqrt(eta_N) s eps and return the last 
 - "posterior" (ResShift): x_{n-1} ~ N((eta_{n-1}/eta_n) x_n + (alpha_n/eta_n) x0_hat, kappa^2 (eta_{n-1}/eta_n)
   alpha_n s^2), alpha_n = eta_n - eta_{n-1}, eta_0 = 0.
 - "renoise" (DIP-Hand): x_{n-1} = q_sample(x0_hat, y, n - 1), i.e. the x0 prediction re-noised to level n - 1.
+- "mean": "posterior" with every noise draw set to zero (x_N = y, x_{n-1} = the posterior mean): deterministic
+  without a generator; a diagnostic of how much of the output's frame-to-frame jitter the injected noise causes.
 Randomness only comes from the `torch.Generator` passed in, so a seeded generator gives identical outputs.
 """
 from __future__ import annotations
@@ -42,7 +44,7 @@ from dhoi_bench.core.state import STATE_DIM, state_scale
 
 __all__ = ["DiffusionConfig", "Diffusion", "Denoiser", "Sampler", "StepSampling"]
 
-Sampler = Literal["posterior", "renoise"]
+Sampler = Literal["posterior", "renoise", "mean"]
 StepSampling = Literal["eta", "uniform"]
 # x0 predictor: (z_n (B, T, D), y (B, T, D), n (B,) long in 1..N) -> x0_hat (B, T, D)
 Denoiser = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
@@ -157,10 +159,10 @@ class Diffusion:
                generator: torch.Generator | None = None, return_all: bool = False):
         """Run the reverse process from y (B, T, D); returns the final x0 prediction (B, T, D) (and the list of
         x0 predictions at n = N..1 when `return_all`)."""
-        if sampler not in ("posterior", "renoise"):
-            raise ValidationError(f"sampler: got {sampler!r}, expected 'posterior' or 'renoise'")
+        if sampler not in ("posterior", "renoise", "mean"):
+            raise ValidationError(f"sampler: got {sampler!r}, expected 'posterior', 'renoise' or 'mean'")
         B = y.shape[0]
-        x = self.prior_sample(y, generator)
+        x = y.clone() if sampler == "mean" else self.prior_sample(y, generator)
         preds = []
         for n in range(self.N, 0, -1):
             steps = torch.full((B,), n, dtype=torch.long, device=y.device)
@@ -171,6 +173,8 @@ class Diffusion:
             if sampler == "posterior":
                 mean, std = self.posterior(x, x0_hat, n)
                 x = mean + std * _randn(y, generator)
+            elif sampler == "mean":
+                x = self.posterior(x, x0_hat, n)[0]
             else:
                 x = self.q_sample(x0_hat, y, torch.tensor(n - 1), generator=generator)
         return (preds[-1], preds) if return_all else preds[-1]
