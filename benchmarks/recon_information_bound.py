@@ -1,0 +1,192 @@
+"""What the simulated `dexycb` hand error leaves for a refiner to find: root-relative MPJPE of the input estimates
+after oracle corrections, on the built-in test split.
+
+    .venv/bin/python benchmarks/recon_information_bound.py --root data/synth [--seeds 0 1 2 3]
+
+Each row replaces one part of the estimate by what an oracle (or the image) could supply and scores the rest the
+way `core/eval/calibration.py` does (MPJPE root-relative at the wrist, PA-MPJPE; joints of the bundled MANO hand):
+- oracle global orientation / articulation / both / shape: the estimate with GT `hand_rotmats[:, 0]` / `[:, 1:]`
+  / all rotations / betas (DynamicHOI's state holds the rotations and translations, not betas: "both" is the
+  most a perfect refiner of that state could reach);
+- betas shrunk to the population prior: `shrink_betas` with the prior fitted on the train split's subjects, a
+  correction that needs no image (see its docstring for why it pays on simulated estimates);
+- ideal temporal smoothing: the root-relative joint error low-passed by a centred Hann window of `--smooth`
+  frames (about 1 s), i.e. only its slow part kept: what a perfect smoother could not remove;
+- 2D fit, sigma px: per frame, a rotation of the estimated hand about its wrist and a wrist translation (6
+  parameters, Levenberg-Marquardt from the estimate) fitted to the GT 2D joints (the clip's intrinsics) plus
+  N(0, sigma^2) pixel noise; sigma 0 (perfect keypoints), the estimate's own reprojection level and the default
+  encoder's (`leaderboards/encoder_keypoints_synth.md`). This is the most a per-frame use of 2D hand evidence of
+  that accuracy can give the global orientation (the rotations are what DynamicHOI refines).
+The issue's 15 % MPJPE target was set from such a fit under the earlier error model (isotropic 3D orientation
+error: 11.59 -> 8.76 mm with 2 px keypoints); the table shows what the same fit finds under the current,
+WiLoR-calibrated one (small reprojection error, out-of-plane rotation larger than in-plane).
+Writes leaderboards/recon_information_bound_synth.md.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+OUT = Path(__file__).resolve().parents[1] / "leaderboards" / "recon_information_bound_synth.md"
+ENCODER_PX, ESTIMATE_PX = 4.50, 2.14  # mean hand keypoint errors [px], leaderboards/encoder_keypoints_synth.md
+
+
+def joints(layer, rotmats: np.ndarray, betas: np.ndarray, trans: np.ndarray) -> np.ndarray:
+    """(T, 21, 3) [m] joints of the bundled MANO hand."""
+    with torch.no_grad():
+        out = layer.forward_rotmats(torch.as_tensor(rotmats), torch.as_tensor(betas).expand(len(rotmats), 10),
+                                    torch.as_tensor(trans))
+    return out.joints.double().numpy()
+
+
+def lowpass(x: np.ndarray, window: int) -> np.ndarray:
+    """Centred Hann-window moving average along axis 0 of x (T, ...), renormalised at the clip ends."""
+    w = np.hanning(window + 2)[1:-1]
+    T = len(x)
+    flat = x.reshape(T, -1)
+    num = np.stack([np.convolve(c, w, mode="same") for c in flat.T], 1)
+    den = np.convolve(np.ones(T), w, mode="same")[:, None]
+    return (num / den).reshape(x.shape)
+
+
+def fit_2d(j_cam: np.ndarray, uv: np.ndarray, K: np.ndarray, iters: int = 15) -> np.ndarray:
+    """Per-frame rotation about the wrist and wrist shift of j_cam (F, 21, 3) [m, camera frame] that best
+    reproject onto uv (F, 21, 2) [px] through K (3, 3); Levenberg-Marquardt, batched over frames. -> (F, 21, 3)."""
+    from dhoi_bench.core.rotations import axis_angle_to_matrix
+
+    J = torch.as_tensor(j_cam)
+    wrist, rel = J[:, :1], J - J[:, :1]
+    target = torch.as_tensor(uv)
+    Kt = torch.as_tensor(K)
+
+    def residual(p: torch.Tensor, rel1: torch.Tensor, wr1: torch.Tensor, uv1: torch.Tensor) -> torch.Tensor:
+        x = wr1 + p[3:] + rel1 @ axis_angle_to_matrix(p[:3]).T
+        proj = x @ Kt.T
+        return (proj[:, :2] / proj[:, 2:]).sub(uv1).reshape(-1)
+
+    res = torch.func.vmap(residual)
+    jac = torch.func.vmap(torch.func.jacfwd(residual))
+    p = torch.zeros(len(J), 6, dtype=J.dtype)
+    lam = torch.full((len(J), 1, 1), 1e-3, dtype=J.dtype)
+    cost = res(p, rel, wrist, target).pow(2).sum(-1)
+    for _ in range(iters):
+        r, A = res(p, rel, wrist, target), jac(p, rel, wrist, target)
+        H = A.transpose(1, 2) @ A
+        g = A.transpose(1, 2) @ r[..., None]
+        step = -torch.linalg.solve(H + lam * torch.diag_embed(H.diagonal(dim1=1, dim2=2) + 1e-12), g)[..., 0]
+        new = res(p + step, rel, wrist, target).pow(2).sum(-1)
+        better = new < cost
+        p = torch.where(better[:, None], p + step, p)
+        cost = torch.where(better, new, cost)
+        lam = torch.where(better[:, None, None], lam / 3, lam * 5)
+    R = axis_angle_to_matrix(p[:, :3])
+    return (wrist + p[:, None, 3:] + rel @ R.transpose(1, 2)).numpy()
+
+
+def shrink_betas(betas: np.ndarray, mean: np.ndarray, var: float, u: np.ndarray, size_std: float,
+                 betas_std: float) -> np.ndarray:
+    """Posterior mean of the true betas (10,) given the estimate `betas` (10,), under a Gaussian population prior
+    (mean (10,), isotropic variance var) and the `dexycb` profile's shape error (size_std along the unit size
+    direction u (10,), betas_std isotropic): betas - mean shrinks by var / (var + size_std^2 + betas_std^2) along
+    u and by var / (var + betas_std^2) across it. What a learner sees in training data; it pays only because the
+    simulated error is drawn independently of the true shape, so the estimate is more spread than the population
+    (a regressor's posterior mean would not be)."""
+    d = betas - mean
+    along = (d @ u) * u
+    return (mean + var / (var + size_std ** 2 + betas_std ** 2) * along
+            + var / (var + betas_std ** 2) * (d - along))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--root", type=Path, default=Path("data/synth"))
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3])
+    ap.add_argument("--smooth", type=int, default=31, help="Hann window of the ideal smoother [frames]")
+    ap.add_argument("--out", type=Path, default=OUT)
+    args = ap.parse_args()
+
+    from dhoi_bench.core.data.dexycb import DexYCB
+    from dhoi_bench.core.eval import metrics as M
+    from dhoi_bench.core.hand.mano import ManoLayer, load_mano
+    from dhoi_bench.core.inputs.estimator_profiles import get_profile
+    from dhoi_bench.core.inputs.estimators import SimulatedEstimator
+    from dhoi_bench.core.inputs.image_evidence import camera_of
+
+    t0 = time.perf_counter()
+    layers = {s: ManoLayer(load_mano(None, side=s)).double() for s in ("right", "left")}
+    clips = list(DexYCB(args.root, "s0", "test", hand_models=layers))
+    sigmas = (0.0, ESTIMATE_PX, ENCODER_PX)
+    rows = ["input estimates", "oracle global orientation", "oracle articulation",
+            "oracle orientation + articulation (the state the network refines; only the shape error left)",
+            "oracle shape (betas)", "betas shrunk to the population prior (Bayes; prior from the train subjects)",
+            f"ideal temporal smoothing (error's part slower than a {args.smooth}-frame Hann window kept)"]
+    rows += [f"2D fit of orientation + wrist, sigma {s:g} px" for s in sigmas]
+    acc = {r: {"err": [], "pa": []} for r in rows}
+    subjects = {c.trajectory.clip_id.split("_")[0]: c.trajectory.betas
+                for c in DexYCB(args.root, "s0", "train", hand_models=layers)}
+    pop = np.stack(list(subjects.values()))
+    pop_mean, pop_var = pop.mean(0), float(pop.var(0, ddof=1).mean())
+    hand = get_profile("dexycb").hand
+    sizer = SimulatedEstimator("dexycb", 0, layers)
+    rng = np.random.default_rng(12345)
+    for seed in args.seeds:
+        est_src = SimulatedEstimator("dexycb", seed, layers)
+        for clip in clips:
+            gt, est = clip.trajectory, est_src.estimate(clip)
+            ok = np.ones(gt.num_frames, bool) if gt.valid is None else gt.valid
+            layer = layers[gt.side]
+            jg = joints(layer, gt.hand_rotmats, gt.betas, gt.hand_trans)
+            je = joints(layer, est.hand_rotmats, est.betas, est.hand_trans)
+            variants = {rows[0]: je}
+            rm = est.hand_rotmats.copy()
+            rm[:, 0] = gt.hand_rotmats[:, 0]
+            variants[rows[1]] = joints(layer, rm, est.betas, est.hand_trans)
+            rm = est.hand_rotmats.copy()
+            rm[:, 1:] = gt.hand_rotmats[:, 1:]
+            variants[rows[2]] = joints(layer, rm, est.betas, est.hand_trans)
+            variants[rows[3]] = joints(layer, gt.hand_rotmats, est.betas, est.hand_trans)
+            variants[rows[4]] = joints(layer, est.hand_rotmats, gt.betas, est.hand_trans)
+            shrunk = shrink_betas(est.betas, pop_mean, pop_var, sizer.size_direction(gt.side), hand.size_std,
+                                  hand.betas_std)
+            variants[rows[5]] = joints(layer, est.hand_rotmats, shrunk, est.hand_trans)
+            rel_e, rel_g = je - je[:, :1], jg - jg[:, :1]
+            variants[rows[6]] = rel_g + lowpass(rel_e - rel_g, args.smooth)
+            R, c = camera_of(gt)
+            je_cam, jg_cam = (je - c) @ R.T, (jg - c) @ R.T
+            uv_gt = jg_cam @ gt.K.T
+            uv_gt = uv_gt[..., :2] / uv_gt[..., 2:]
+            for s, name in zip(sigmas, rows[7:]):
+                fitted = fit_2d(je_cam[ok], uv_gt[ok] + rng.normal(0.0, s, uv_gt[ok].shape), gt.K)
+                full = je_cam.copy()
+                full[ok] = fitted
+                variants[name] = full @ R + c  # back to the trajectory frame (rotation-invariant metrics anyway)
+            for name, jj in variants.items():
+                acc[name]["err"].append(M.mpjpe_per_frame(jj[ok], jg[ok], 0))
+                acc[name]["pa"].append(M.pa_mpjpe_per_frame(jj[ok], jg[ok]))
+    base = 1e3 * np.concatenate(acc[rows[0]]["err"]).mean()
+    lines = ["# What the simulated hand error leaves for a refiner (built-in test split)", "",
+             f"Generated by `benchmarks/recon_information_bound.py --root {args.root} --seeds "
+             f"{' '.join(map(str, args.seeds))} --smooth {args.smooth}`: {len(clips)} test clips, simulated `dexycb` "
+             f"estimates (seeds {args.seeds}), frames pooled. Each row corrects one part of the estimate with an "
+             "oracle (script docstring); MPJPE root-relative at the wrist, joints of the bundled MANO hand.", "",
+             "| estimate | MPJPE [mm] | vs input | PA-MPJPE [mm] |", "|---|---:|---:|---:|"]
+    for name in rows:
+        e = 1e3 * np.concatenate(acc[name]["err"]).mean()
+        pa = 1e3 * np.concatenate(acc[name]["pa"]).mean()
+        lines.append(f"| {name} | {e:.2f} | {100 * (e / base - 1):+.1f} % | {pa:.2f} |")
+    lines += ["", f"2D fit sigmas: {ESTIMATE_PX} px is the simulated estimate's own mean reprojection error, "
+              f"{ENCODER_PX} px the default encoder's (`leaderboards/encoder_keypoints_synth.md`). Shrinkage: "
+              f"{len(pop)} train subjects, prior variance {pop_var:.2f} per dim. Run time "
+              f"{time.perf_counter() - t0:.0f} s."]
+    text = "\n".join(lines) + "\n"
+    print(text)
+    from dhoi_bench.core.files import atomic_write_bytes
+    atomic_write_bytes(args.out, lambda f: f.write(text.encode()))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,70 @@
+"""The oracle corrections of `benchmarks/recon_information_bound.py`: the 2D fit recovers a known pose from exact
+projections, the ideal smoother keeps slow error and removes fast error, and the shape shrinkage has the stated
+factors. The script is loaded from its path (the suite runs with --import-mode=importlib)."""
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "recon_information_bound.py"
+K = np.array([[300.0, 0.0, 160.0], [0.0, 300.0, 120.0], [0.0, 0.0, 1.0]])
+
+
+@pytest.fixture(scope="module")
+def bound():
+    spec = importlib.util.spec_from_file_location("_bench_recon_information_bound", BENCH)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    try:
+        spec.loader.exec_module(mod)
+        yield mod
+    finally:
+        del sys.modules[spec.name]
+
+
+def _project(p: np.ndarray) -> np.ndarray:
+    u = p @ K.T
+    return u[..., :2] / u[..., 2:]
+
+
+def test_fit_2d_recovers_rotation_about_the_wrist_and_shift(bound):
+    rng = np.random.default_rng(0)
+    F = 8
+    rel = rng.normal(0.0, 0.04, (F, 21, 3))
+    rel[:, 0] = 0.0
+    wrist = np.stack([rng.uniform(-0.1, 0.1, F), rng.uniform(-0.1, 0.1, F), rng.uniform(0.5, 0.8, F)], 1)[:, None]
+    truth = wrist + rel
+    R = Rotation.from_rotvec(rng.normal(0.0, 0.08, (F, 3))).as_matrix()
+    start = wrist + rng.normal(0.0, 0.004, (F, 1, 3)) + np.einsum("fij,fkj->fki", R, rel)
+    fitted = bound.fit_2d(start, _project(truth), K, iters=30)
+    assert np.abs(_project(fitted) - _project(truth)).max() < 1e-6
+    assert np.abs(fitted - truth).max() < 1e-6  # 21 non-coplanar points fix all 6 parameters
+    np.testing.assert_allclose(bound.fit_2d(truth, _project(truth), K), truth, atol=1e-9)  # at the optimum: stays
+
+
+def test_lowpass_keeps_slow_and_removes_fast_error(bound):
+    T = 120
+    t = np.arange(T)
+    slow = np.stack([np.full(T, 0.003), 0.002 * np.sin(2 * np.pi * t / T)], 1)
+    fast = 0.002 * (-1.0) ** t
+    np.testing.assert_allclose(bound.lowpass(slow, 31)[:, 0], 0.003, rtol=1e-12)  # clip ends included
+    out = bound.lowpass(slow + fast[:, None], 31)
+    assert np.abs(out[15:-15] - slow[15:-15]).max() < 1e-4  # away from the ends, where the window is whole
+    assert np.abs(bound.lowpass(np.tile(fast[:, None], (1, 2)), 31)[15:-15]).max() < 1e-4
+
+
+def test_shrink_betas_factors(bound):
+    u = np.zeros(10)
+    u[0] = 1.0
+    mean = np.full(10, 0.1)
+    var, size_std, betas_std = 0.64, 1.0, 0.3
+    assert np.allclose(bound.shrink_betas(mean, mean, var, u, size_std, betas_std), mean)
+    est = mean + np.arange(1.0, 11.0)
+    out = bound.shrink_betas(est, mean, var, u, size_std, betas_std) - mean
+    assert out[0] == pytest.approx(var / (var + size_std ** 2 + betas_std ** 2) * 1.0)
+    np.testing.assert_allclose(out[1:], var / (var + betas_std ** 2) * np.arange(2.0, 11.0))
