@@ -6,8 +6,6 @@ The benchmark is not a package; it is loaded from its path (the suite runs with 
 """
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,19 +14,11 @@ import pytest
 from dhoi_bench.core.eval.metrics import hand_object_offset_error_per_frame
 from dhoi_bench.core.rotations import geodesic_angle
 
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_dose_response.py"
-
 
 @pytest.fixture(scope="module")
-def dr():
-    spec = importlib.util.spec_from_file_location("_bench_dose_response", BENCH)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    try:
-        spec.loader.exec_module(mod)
+def dr(repo_script):
+    with repo_script("benchmarks/bench_dose_response.py") as mod:
         yield mod
-    finally:
-        del sys.modules[spec.name]
 
 
 @pytest.fixture(scope="module")

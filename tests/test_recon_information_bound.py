@@ -3,28 +3,17 @@ projections, the ideal smoother keeps slow error and removes fast error, and the
 factors. The script is loaded from its path (the suite runs with --import-mode=importlib)."""
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "recon_information_bound.py"
 K = np.array([[300.0, 0.0, 160.0], [0.0, 300.0, 120.0], [0.0, 0.0, 1.0]])
 
 
 @pytest.fixture(scope="module")
-def bound():
-    spec = importlib.util.spec_from_file_location("_bench_recon_information_bound", BENCH)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    try:
-        spec.loader.exec_module(mod)
+def bound(repo_script):
+    with repo_script("benchmarks/recon_information_bound.py") as mod:
         yield mod
-    finally:
-        del sys.modules[spec.name]
 
 
 def _project(p: np.ndarray) -> np.ndarray:

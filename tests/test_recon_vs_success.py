@@ -2,10 +2,6 @@
 correlations over the variants that have a success value. Loaded from its path (not a package)."""
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 import pandas as pd
 import pytest
@@ -13,19 +9,11 @@ from scipy.stats import spearmanr
 
 from dhoi_bench.results import append_result_row
 
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "plot_recon_vs_success.py"
-
 
 @pytest.fixture(scope="module")
-def rvs():
-    spec = importlib.util.spec_from_file_location("_plot_recon_vs_success", BENCH)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    try:
-        spec.loader.exec_module(mod)
+def rvs(repo_script):
+    with repo_script("benchmarks/plot_recon_vs_success.py") as mod:
         yield mod
-    finally:
-        del sys.modules[spec.name]
 
 
 def _row(task, source, seed, sr10, timesteps=200_000, mode="residual"):

@@ -5,11 +5,9 @@ from its path (the suite runs with --import-mode=importlib).
 """
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import shutil
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -18,19 +16,11 @@ import pytest
 from dhoi_bench.configs import TrainConfig
 from dhoi_bench.core.errors import ValidationError
 
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "reconstruction_tables.py"
-
 
 @pytest.fixture(scope="module")
-def rt():
-    spec = importlib.util.spec_from_file_location("_bench_reconstruction_tables", BENCH)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # dataclasses and get_type_hints resolve annotations through sys.modules
-    try:
-        spec.loader.exec_module(mod)
+def rt(repo_script):
+    with repo_script("benchmarks/reconstruction_tables.py") as mod:
         yield mod
-    finally:
-        del sys.modules[spec.name]
 
 
 @pytest.fixture
