@@ -15,8 +15,9 @@ way `core/eval/calibration.py` does (MPJPE root-relative at the wrist, PA-MPJPE;
 - 2D fit, sigma px: per frame, a rotation of the estimated hand about its wrist and a wrist translation (6
   parameters, Levenberg-Marquardt from the estimate) fitted to the GT 2D joints (the clip's intrinsics) plus
   N(0, sigma^2) pixel noise; sigma 0 (perfect keypoints), the estimate's own reprojection level and the default
-  encoder's (`leaderboards/encoder_keypoints_synth.md`). This is the most a per-frame use of 2D hand evidence of
-  that accuracy can give the global orientation (the rotations are what DynamicHOI refines).
+  encoder's (`leaderboards/encoder_keypoints_synth.md`). Sigma 0 bounds what per-frame 2D hand evidence can give
+  the global orientation (the rotations are what DynamicHOI refines); the noisy rows are an unregularised fit that
+  chases the keypoint noise (a fusion with the estimate as its prior would lie between them and the input).
 The issue's 15 % MPJPE target was set from such a fit under the earlier error model (isotropic 3D orientation
 error: 11.59 -> 8.76 mm with 2 px keypoints); the table shows what the same fit finds under the current,
 WiLoR-calibrated one (small reprojection error, out-of-plane rotation larger than in-plane).
