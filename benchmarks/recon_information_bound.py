@@ -1,7 +1,7 @@
 """What the simulated `dexycb` hand error leaves for a refiner to find: root-relative MPJPE of the input estimates
 after oracle corrections, on the built-in test split.
 
-    .venv/bin/python benchmarks/recon_information_bound.py --root data/synth [--seeds 0 1 2 3]
+    .venv/bin/python benchmarks/recon_information_bound.py --root data/synth [--seeds 0 1 ...]
 
 Each row replaces one part of the estimate by what an oracle (or the image) could supply and scores the rest the
 way `core/eval/calibration.py` does (MPJPE root-relative at the wrist, PA-MPJPE; joints of the bundled MANO hand):
@@ -17,10 +17,15 @@ way `core/eval/calibration.py` does (MPJPE root-relative at the wrist, PA-MPJPE;
   N(0, sigma^2) pixel noise; sigma 0 (perfect keypoints), the estimate's own reprojection level and the default
   encoder's (`leaderboards/encoder_keypoints_synth.md`). Sigma 0 bounds what per-frame 2D hand evidence can give
   the global orientation (the rotations are what DynamicHOI refines); the noisy rows are an unregularised fit that
-  chases the keypoint noise (a fusion with the estimate as its prior would lie between them and the input).
+  chases the keypoint noise (a fusion with the estimate as its prior would lie between them and the input);
+- 2D fit of all 16 rotations + wrist (`fit_2d_pose`): the same with the articulation free too, the correction
+  penalised by reg |w|^2; at sigma 0 reg is tiny (the pose closest to the estimate among those that fit the 2D
+  joints), with noise reg = (sigma / pose_prior)^2, the MAP fusion of the noisy keypoints with the estimate whose
+  rotation error the `dexycb` profile bounds by `pose_prior` rad per axis.
 The issue's 15 % MPJPE target was set from such a fit under the earlier error model (isotropic 3D orientation
-error: 11.59 -> 8.76 mm with 2 px keypoints); the table shows what the same fit finds under the current,
-WiLoR-calibrated one (small reprojection error, out-of-plane rotation larger than in-plane).
+error: 11.59 -> 8.76 mm with 2 px keypoints); the table shows what the fits find under the current,
+WiLoR-calibrated one (small reprojection error, out-of-plane rotation larger than in-plane). The full-pose fits
+cost about 5 min per estimate seed; the committed table uses seed 0, the estimates every ablation run uses.
 Writes leaderboards/recon_information_bound_synth.md.
 """
 from __future__ import annotations
@@ -54,6 +59,29 @@ def lowpass(x: np.ndarray, window: int) -> np.ndarray:
     return (num / den).reshape(x.shape)
 
 
+def levenberg_marquardt(res, jac, p: torch.Tensor, iters: int) -> torch.Tensor:
+    """Batched Levenberg-Marquardt: res(p (F, P)) -> residuals (F, M), jac(p) -> (F, M, P); `iters` damped
+    Gauss-Newton steps per row from p, each kept only where it lowers that row's cost. -> p (F, P)."""
+    lam = torch.full((len(p), 1, 1), 1e-3, dtype=p.dtype)
+    cost = res(p).pow(2).sum(-1)
+    for _ in range(iters):
+        r, A = res(p), jac(p)
+        H = A.transpose(1, 2) @ A
+        g = A.transpose(1, 2) @ r[..., None]
+        step = -torch.linalg.solve(H + lam * torch.diag_embed(H.diagonal(dim1=1, dim2=2) + 1e-12), g)[..., 0]
+        new = res(p + step).pow(2).sum(-1)
+        better = new < cost
+        p = torch.where(better[:, None], p + step, p)
+        cost = torch.where(better, new, cost)
+        lam = torch.where(better[:, None, None], lam / 3, lam * 5)
+    return p
+
+
+def _project_px(x_cam: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    proj = x_cam @ K.T
+    return proj[..., :2] / proj[..., 2:]
+
+
 def fit_2d(j_cam: np.ndarray, uv: np.ndarray, K: np.ndarray, iters: int = 15) -> np.ndarray:
     """Per-frame rotation about the wrist and wrist shift of j_cam (F, 21, 3) [m, camera frame] that best
     reproject onto uv (F, 21, 2) [px] through K (3, 3); Levenberg-Marquardt, batched over frames. -> (F, 21, 3)."""
@@ -66,26 +94,48 @@ def fit_2d(j_cam: np.ndarray, uv: np.ndarray, K: np.ndarray, iters: int = 15) ->
 
     def residual(p: torch.Tensor, rel1: torch.Tensor, wr1: torch.Tensor, uv1: torch.Tensor) -> torch.Tensor:
         x = wr1 + p[3:] + rel1 @ axis_angle_to_matrix(p[:3]).T
-        proj = x @ Kt.T
-        return (proj[:, :2] / proj[:, 2:]).sub(uv1).reshape(-1)
+        return _project_px(x, Kt).sub(uv1).reshape(-1)
 
-    res = torch.func.vmap(residual)
-    jac = torch.func.vmap(torch.func.jacfwd(residual))
-    p = torch.zeros(len(J), 6, dtype=J.dtype)
-    lam = torch.full((len(J), 1, 1), 1e-3, dtype=J.dtype)
-    cost = res(p, rel, wrist, target).pow(2).sum(-1)
-    for _ in range(iters):
-        r, A = res(p, rel, wrist, target), jac(p, rel, wrist, target)
-        H = A.transpose(1, 2) @ A
-        g = A.transpose(1, 2) @ r[..., None]
-        step = -torch.linalg.solve(H + lam * torch.diag_embed(H.diagonal(dim1=1, dim2=2) + 1e-12), g)[..., 0]
-        new = res(p + step, rel, wrist, target).pow(2).sum(-1)
-        better = new < cost
-        p = torch.where(better[:, None], p + step, p)
-        cost = torch.where(better, new, cost)
-        lam = torch.where(better[:, None, None], lam / 3, lam * 5)
+    p = levenberg_marquardt(lambda q: torch.func.vmap(residual)(q, rel, wrist, target),
+                            lambda q: torch.func.vmap(torch.func.jacfwd(residual))(q, rel, wrist, target),
+                            torch.zeros(len(J), 6, dtype=J.dtype), iters)
     R = axis_angle_to_matrix(p[:, :3])
     return (wrist + p[:, None, 3:] + rel @ R.transpose(1, 2)).numpy()
+
+
+def fit_2d_pose(layer, rotmats: np.ndarray, betas: np.ndarray, trans: np.ndarray, R_cam: np.ndarray,
+                centre: np.ndarray, uv: np.ndarray, K: np.ndarray, reg: float = 1.0, iters: int = 8,
+                eps: float = 1e-6) -> np.ndarray:
+    """Per frame, corrections of all 16 rotations (axis-angle w (16, 3) [rad], R_j <- exp(w_j) R_j) and of the
+    MANO translation (3,) [m] that best reproject the hand's joints onto uv (F, 21, 2) [px], with a Tikhonov term
+    reg |w|^2 [px^2 / rad^2] (small: among the poses that fit the 2D joints, the one closest to the estimate).
+    rotmats (F, 16, 3, 3), betas (10,), trans (F, 3) [m] in the trajectory frame; p_cam = R_cam (p - centre);
+    K (3, 3). Levenberg-Marquardt with forward-difference Jacobians (float64). -> joints (F, 21, 3) [m],
+    trajectory frame."""
+    from dhoi_bench.core.rotations import axis_angle_to_matrix
+
+    rot, tr = torch.as_tensor(rotmats), torch.as_tensor(trans)
+    b = torch.as_tensor(betas, dtype=rot.dtype)
+    Rc, cc, Kt, target = (torch.as_tensor(a, dtype=rot.dtype) for a in (R_cam, centre, K, uv))
+    frames = torch.arange(len(rot))
+
+    def joints_of(p: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        rm = axis_angle_to_matrix(p[:, :48].reshape(-1, 16, 3)) @ rot[idx]
+        with torch.no_grad():
+            return layer.forward_rotmats(rm, b.expand(len(idx), 10), tr[idx] + p[:, 48:]).joints
+
+    def res_of(p: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        px = _project_px((joints_of(p, idx) - cc) @ Rc.T, Kt) - target[idx]
+        return torch.cat([px.reshape(len(idx), -1), reg ** 0.5 * p[:, :48]], -1)
+
+    def jac(p: torch.Tensor) -> torch.Tensor:
+        P = p.shape[1]
+        shifted = (p[None] + eps * torch.eye(P, dtype=p.dtype)[:, None]).reshape(-1, P)  # (P * F, P)
+        r1 = res_of(shifted, frames.repeat(P)).reshape(P, len(p), -1)
+        return ((r1 - res_of(p, frames)[None]) / eps).permute(1, 2, 0)
+
+    p = levenberg_marquardt(lambda q: res_of(q, frames), jac, torch.zeros(len(rot), 51, dtype=rot.dtype), iters)
+    return joints_of(p, frames).numpy()
 
 
 def shrink_betas(betas: np.ndarray, mean: np.ndarray, var: float, u: np.ndarray, size_std: float,
@@ -105,7 +155,7 @@ def shrink_betas(betas: np.ndarray, mean: np.ndarray, var: float, u: np.ndarray,
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--root", type=Path, default=Path("data/synth"))
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--smooth", type=int, default=31, help="Hann window of the ideal smoother [frames]")
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args()
@@ -126,6 +176,8 @@ def main() -> None:
             "oracle shape (betas)", "betas shrunk to the population prior (Bayes; prior from the train subjects)",
             f"ideal temporal smoothing (error's part slower than a {args.smooth}-frame Hann window kept)"]
     rows += [f"2D fit of orientation + wrist, sigma {s:g} px" for s in sigmas]
+    rows += ["2D fit of all 16 rotations + wrist, sigma 0 px (the pose closest to the estimate)"]
+    rows += [f"2D fit of all 16 rotations + wrist, sigma {s:g} px (MAP with the estimate as prior)" for s in sigmas[1:]]
     acc = {r: {"err": [], "pa": []} for r in rows}
     subjects = {c.trajectory.clip_id.split("_")[0]: c.trajectory.betas
                 for c in DexYCB(args.root, "s0", "train", hand_models=layers)}
@@ -165,6 +217,12 @@ def main() -> None:
                 full = je_cam.copy()
                 full[ok] = fitted
                 variants[name] = full @ R + c  # back to the trajectory frame (rotation-invariant metrics anyway)
+            for s, name in zip(sigmas, rows[10:]):
+                full = je.copy()
+                reg = (s / hand.pose_prior) ** 2 if s else 1.0  # [px^2 / rad^2]
+                full[ok] = fit_2d_pose(layer, est.hand_rotmats[ok], est.betas, est.hand_trans[ok], R, c,
+                                       uv_gt[ok] + rng.normal(0.0, s, uv_gt[ok].shape), gt.K, reg=reg)
+                variants[name] = full
             for name, jj in variants.items():
                 acc[name]["err"].append(M.mpjpe_per_frame(jj[ok], jg[ok], 0))
                 acc[name]["pa"].append(M.pa_mpjpe_per_frame(jj[ok], jg[ok]))

@@ -57,3 +57,32 @@ def test_shrink_betas_factors(bound):
     out = bound.shrink_betas(est, mean, var, u, size_std, betas_std) - mean
     assert out[0] == pytest.approx(var / (var + size_std ** 2 + betas_std ** 2) * 1.0)
     np.testing.assert_allclose(out[1:], var / (var + betas_std ** 2) * np.arange(2.0, 11.0))
+
+
+def test_fit_2d_pose_fits_exact_2d_joints_and_keeps_a_pose_that_already_fits(bound):
+    import torch
+
+    from dhoi_bench.core.hand.mano import ManoLayer, load_mano
+
+    layer = ManoLayer(load_mano(None, "right")).double()
+    rng = np.random.default_rng(1)
+    F = 3
+    gt_rot = Rotation.from_rotvec(rng.normal(0.0, 0.2, (F * 16, 3))).as_matrix().reshape(F, 16, 3, 3)
+    trans = np.tile([0.0, 0.0, 0.6], (F, 1)) + rng.normal(0.0, 0.02, (F, 3))
+    betas = rng.normal(0.0, 0.5, 10)
+    with torch.no_grad():
+        gt = layer.forward_rotmats(torch.as_tensor(gt_rot), torch.as_tensor(betas).expand(F, 10),
+                                   torch.as_tensor(trans)).joints.numpy()
+    uv = _project(gt)
+    est_rot = gt_rot.copy()
+    est_rot[:, 1:] = Rotation.from_rotvec(rng.normal(0.0, 0.08, (F * 15, 3))).as_matrix().reshape(F, 15, 3, 3) \
+        @ gt_rot[:, 1:]
+    with torch.no_grad():
+        start = layer.forward_rotmats(torch.as_tensor(est_rot), torch.as_tensor(betas).expand(F, 10),
+                                      torch.as_tensor(trans)).joints.numpy()
+    eye, zero = np.eye(3), np.zeros(3)
+    fitted = bound.fit_2d_pose(layer, est_rot, betas, trans, eye, zero, uv, K)
+    before, after = (np.linalg.norm(_project(j) - uv, axis=-1).mean() for j in (start, fitted))
+    assert before > 1.0 and after < 0.05 * before, (before, after)
+    kept = bound.fit_2d_pose(layer, gt_rot, betas, trans, eye, zero, uv, K)
+    np.testing.assert_allclose(kept, gt, atol=1e-9)
