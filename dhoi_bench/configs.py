@@ -111,6 +111,8 @@ class DataFeaturesConfig:
     split: str = _help("DexYCB split (s0..s3)", default="s0")
     subset: str = _help("subset of the split: train, val, test or all", default="all")
     device: str = _help("torch device", default="cpu")
+    hand_keypoints: bool = _help("with the default encoder, also cache its hand-crop stage's 2D hand keypoints "
+                                 "(OUT/hand_keypoints/)", default=True)
 
 
 @dataclass(frozen=True)
@@ -159,6 +161,9 @@ class TrainConfig:
     grounding: bool = _help("visual grounding (module ablation; needs features)", default=True)
     grounding_tokens: Literal["anchor", "mean"] = _help(
         "grounding features: one token per anchor, or their mean over the anchors (ablation)", default="anchor")
+    hand_keypoints: bool = _help(
+        "the hand anchor tokens also carry the default encoder's detected 2D hand keypoints (read from "
+        "FEATURES/hand_keypoints, cached by `dhoi-bench data features`); needs --features", default=False)
     interaction: bool = _help("hand-object interaction attention (module ablation)", default=True)
     smooth_window: int = _help("Savitzky-Golay output filter of the network [frames, odd; 0 = off]; see "
                                "core/model/network.py", default=11)

@@ -186,8 +186,8 @@ def test_default_encoder_localises_keypoints_on_held_out_frames(default_encoder,
     Measured on this fixture (16 frames): encoder hand 6.97 px mean, object centre 1.69 px; the estimate 3.96 and
     0.73 px. On the 96 held-out frames of the built-in test split (`leaderboards/encoder_keypoints_synth.md`) the
     encoder's object centre is better on average (3.67 vs 4.65 px: the estimate's errors are heavy-tailed) and its
-    hand worse (4.50 vs 2.14 px): the issue's "encoder below the estimate" holds for neither part here, and the
-    bounds below are the measured values with margin, so that a regression of the localisation fails."""
+    hand worse (4.50 vs 2.14 px; the hand-crop stage brings the hand below the estimate, tests/test_hand_keypoints.py).
+    The bounds below are the measured values with margin, so that a regression of the localisation fails."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("train_default_encoder", Path(__file__).resolve().parents[1]

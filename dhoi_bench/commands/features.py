@@ -2,7 +2,9 @@
 
 For each (sequence, camera) clip of `cfg.split`/`cfg.subset` of a DexYCB-layout root (or, with `--dataset hot3d`,
 each (clip, hand, object) of a HOT3D-Clips directory: the clips `reconstruct --dataset hot3d` scores) it writes `<out>/<clip_id>__<encoder_id>__<hash12>.npz`
-(`features` (F, C, h, w) float16, see `dhoi_bench.core.inputs.features.cache_features`); clips already cached with the
+(`features` (F, C, h, w) float16, see `dhoi_bench.core.inputs.features.cache_features`) and, for the default
+encoder, `<out>/hand_keypoints/<clip_id>__<hash12>.npz` (its hand-crop stage's 2D hand keypoints (F, 21, 2) [px],
+`dhoi_bench.core.inputs.hand_keypoints`; `--no-hand-keypoints` skips them); clips already cached with the
 same encoder weights are skipped, so an interrupted run resumes. `--encoder dinov2` needs `--checkpoint` (the
 ViT-S/14 state dict or a torch hub directory holding `dinov2_vits14_pretrain.pth`).
 """
@@ -45,8 +47,15 @@ def run(cfg: DataFeaturesConfig) -> int:
         ds, which = DexYCB(cfg.root, cfg.split, cfg.subset), f"{cfg.split}/{cfg.subset}"
     encoder = make_encoder(cfg.encoder, cfg.checkpoint, device=cfg.device)
     out = Path(cfg.out) if cfg.out is not None else Path(cfg.root) / "features"
+    stage = None
+    if cfg.hand_keypoints and cfg.encoder == "default":
+        from dhoi_bench.core.inputs.hand_keypoints import HandKeypointStage, cache_hand_keypoints
+        stage = HandKeypointStage()
     print(f"{len(ds)} clips of {cfg.root} ({which}) -> {out} "
-          f"[{encoder.encoder_id}, C = {encoder.dim}, weights {encoder.weights_hash[:12]}]")
+          f"[{encoder.encoder_id}, C = {encoder.dim}, weights {encoder.weights_hash[:12]}"
+          + ("" if stage is None else f"; hand keypoints {stage.weights_hash[:12]}") + "]")
     for clip in tqdm(ds, total=len(ds), desc="clips", unit="clip"):
-        cache_features(clip, encoder, out)
+        path = cache_features(clip, encoder, out)
+        if stage is not None:
+            cache_hand_keypoints(clip, path, encoder, stage, out)
     return 0
