@@ -21,7 +21,11 @@ way `core/eval/calibration.py` does (MPJPE root-relative at the wrist, PA-MPJPE;
 - 2D fit of all 16 rotations + wrist (`fit_2d_pose`): the same with the articulation free too, the correction
   penalised by reg |w|^2; at sigma 0 reg is tiny (the pose closest to the estimate among those that fit the 2D
   joints), with noise reg = (sigma / pose_prior)^2, the MAP fusion of the noisy keypoints with the estimate whose
-  rotation error the `dexycb` profile bounds by `pose_prior` rad per axis.
+  rotation error the `dexycb` profile bounds by `pose_prior` rad per axis;
+- the same MAP fit to the default encoder's own hand keypoints (both stages, read from the `dhoi-bench data
+  features` cache, `--keypoints`), with sigma its measured mean error (`leaderboards/hand_keypoints_synth.md`):
+  what per-frame fusion of the shipped image evidence gives, with its real (heavy-tailed, image-dependent)
+  errors instead of Gaussian noise. Skipped when the cache is missing.
 The issue's 15 % MPJPE target was set from such a fit under the earlier error model (isotropic 3D orientation
 error: 11.59 -> 8.76 mm with 2 px keypoints); the table shows what the fits find under the current,
 WiLoR-calibrated one (small reprojection error, out-of-plane rotation larger than in-plane). The full-pose fits
@@ -39,6 +43,7 @@ import torch
 
 OUT = Path(__file__).resolve().parents[1] / "leaderboards" / "recon_information_bound_synth.md"
 ENCODER_PX, ESTIMATE_PX = 4.50, 2.14  # mean hand keypoint errors [px], leaderboards/encoder_keypoints_synth.md
+HAND_STAGE_PX = 1.73  # the two-stage encoder's mean hand keypoint error [px], leaderboards/hand_keypoints_synth.md
 
 
 def joints(layer, rotmats: np.ndarray, betas: np.ndarray, trans: np.ndarray) -> np.ndarray:
@@ -158,7 +163,10 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--smooth", type=int, default=31, help="Hann window of the ideal smoother [frames]")
     ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--keypoints", type=Path, default=None,
+                    help="feature cache holding hand_keypoints/ (default ROOT/features)")
     args = ap.parse_args()
+    kp_dir = args.keypoints if args.keypoints is not None else args.root / "features"
 
     from dhoi_bench.core.data.dexycb import DexYCB
     from dhoi_bench.core.eval import metrics as M
@@ -178,6 +186,11 @@ def main() -> None:
     rows += [f"2D fit of orientation + wrist, sigma {s:g} px" for s in sigmas]
     rows += ["2D fit of all 16 rotations + wrist, sigma 0 px (the pose closest to the estimate)"]
     rows += [f"2D fit of all 16 rotations + wrist, sigma {s:g} px (MAP with the estimate as prior)" for s in sigmas[1:]]
+    from dhoi_bench.core.inputs.hand_keypoints import KEYPOINT_DIR, find_hand_keypoints, load_hand_keypoints
+    use_kp = (kp_dir / KEYPOINT_DIR).is_dir()
+    if use_kp:
+        rows += [f"2D fit of all 16 rotations + wrist to the default encoder's hand keypoints (MAP, sigma "
+                 f"{HAND_STAGE_PX:g} px)"]
     acc = {r: {"err": [], "pa": []} for r in rows}
     subjects = {c.trajectory.clip_id.split("_")[0]: c.trajectory.betas
                 for c in DexYCB(args.root, "s0", "train", hand_models=layers)}
@@ -223,6 +236,12 @@ def main() -> None:
                 full[ok] = fit_2d_pose(layer, est.hand_rotmats[ok], est.betas, est.hand_trans[ok], R, c,
                                        uv_gt[ok] + rng.normal(0.0, s, uv_gt[ok].shape), gt.K, reg=reg)
                 variants[name] = full
+            if use_kp:
+                kp = load_hand_keypoints(find_hand_keypoints(kp_dir, gt.clip_id))[0].astype(np.float64)
+                full = je.copy()
+                full[ok] = fit_2d_pose(layer, est.hand_rotmats[ok], est.betas, est.hand_trans[ok], R, c, kp[ok],
+                                       gt.K, reg=(HAND_STAGE_PX / hand.pose_prior) ** 2)
+                variants[rows[13]] = full
             for name, jj in variants.items():
                 acc[name]["err"].append(M.mpjpe_per_frame(jj[ok], jg[ok], 0))
                 acc[name]["pa"].append(M.pa_mpjpe_per_frame(jj[ok], jg[ok]))

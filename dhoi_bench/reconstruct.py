@@ -232,6 +232,7 @@ def reconstruct(cfg: ReconstructConfig) -> dict:
 
     from dhoi_bench.core.eval.evaluate import evaluate
     from dhoi_bench.core.inputs.features import find_features, load_features
+    from dhoi_bench.core.inputs.hand_keypoints import find_hand_keypoints, load_hand_keypoints
     from dhoi_bench.core.hand.mano import ManoLayer, load_mano
     from dhoi_bench.core.world.objects import keypoints
     from dhoi_bench.core.model.checkpoint import load_model
@@ -256,7 +257,10 @@ def reconstruct(cfg: ReconstructConfig) -> dict:
     conds = []
     for clip in test:  # features are read from the cache before timing: extraction is not inference
         feats = None if feat_dir is None else torch.from_numpy(load_features(find_features(feat_dir, clip.clip_id))[0])
-        conds.append(ClipCond(keypoints(data.mesh(clip.object_name)), feats, (clip.width, clip.height)))
+        hkp = None
+        if model.cfg.hand_keypoint_tokens and feat_dir is not None:
+            hkp = torch.from_numpy(load_hand_keypoints(find_hand_keypoints(feat_dir, clip.clip_id))[0])
+        conds.append(ClipCond(keypoints(data.mesh(clip.object_name)), feats, (clip.width, clip.height), hkp))
     t0, frames, refined = time.perf_counter(), 0, []
     for cond, y in tqdm(list(zip(conds, inputs)), desc="DynamicHOI", unit="clip"):
         refined.append(refine_clip(model, y, cond, diffusion, sampler=cfg.sampler))

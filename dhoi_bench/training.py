@@ -17,13 +17,19 @@ BUILTIN_DATA = Path(__file__).resolve().parents[1] / "data" / "synth"
 
 
 def build_pairs(cfg: TrainConfig):
-    """(pairs, clips): ClipPair per train clip (GT, estimate, object keypoints, image size, and the cached
-    features when `cfg.features` is set)."""
+    """(pairs, clips): ClipPair per train clip (GT, estimate, object keypoints, image size, the cached
+    features when `cfg.features` is set, and the cached hand keypoints with `cfg.hand_keypoints`)."""
     from dhoi_bench.core.data.dexycb import DexYCB
     from dhoi_bench.core.inputs.estimators import SimulatedEstimator
+    from dhoi_bench.core.errors import ValidationError
     from dhoi_bench.core.inputs.features import find_features, load_features
+    from dhoi_bench.core.inputs.hand_keypoints import find_hand_keypoints, load_hand_keypoints
     from dhoi_bench.core.world.objects import keypoints
     from dhoi_bench.core.model.train import ClipPair
+
+    if cfg.hand_keypoints and cfg.features is None:
+        raise ValidationError("train --hand-keypoints reads FEATURES/hand_keypoints: give --features DIR (cached by "
+                              "`dhoi-bench data features`)")
 
     root = Path(cfg.root) if cfg.root is not None else BUILTIN_DATA
     data = DexYCB(root, split=cfg.split, subset="train")
@@ -37,9 +43,10 @@ def build_pairs(cfg: TrainConfig):
             kp_cache[clip.object_name] = keypoints(clip.object_mesh())
         hand_occ, obj_occ = estimators[0].occlusion(clip)
         feats = None if cfg.features is None else load_features(find_features(cfg.features, clip.clip_id))[0]
+        hkp = None if not cfg.hand_keypoints else load_hand_keypoints(find_hand_keypoints(cfg.features, clip.clip_id))[0]
         for est in estimators:
             pairs.append(ClipPair(clip.trajectory, est.estimate(clip, hand_occlusion=hand_occ, object_occlusion=obj_occ),
-                                  kp_cache[clip.object_name], (clip.width, clip.height), feats))
+                                  kp_cache[clip.object_name], (clip.width, clip.height), feats, hkp))
             clips.append(clip)
     return pairs, clips
 

@@ -130,7 +130,8 @@ def test_projection_and_grounding_average_visible_anchors():
     uv, depth = project_points(p, K)
     torch.testing.assert_close(uv, torch.tensor([[[[60.0, 60.0], [50.0, 40.0]]]]))
     feats, anchors, K, size = _u_map_and_anchors()
-    sampled, vis = RefinementNet._sample(feats, anchors, K, size)
+    sampled, vis, uv = RefinementNet._sample(feats, anchors, K, size)
+    torch.testing.assert_close(uv[0, 0, :2], torch.tensor([[60.0, 60.0], [50.0, 40.0]]))
     assert vis.tolist() == [[[True, True, False, False]]]
     torch.testing.assert_close(sampled[vis], torch.tensor([[60.0], [50.0]]))
     net = RefinementNet(ModelConfig(**{**SMALL, "feature_dim": 1}, grounding_tokens="mean"))
@@ -146,7 +147,6 @@ def test_anchor_tokens_keep_each_anchor_apart():
     net = RefinementNet(ModelConfig(**{**SMALL, "feature_dim": 2, "num_keypoints": 4}))
     feats, anchors, K, size = _u_map_and_anchors()
     feats = torch.cat([feats, feats.flip(-1)], dim=2)  # 2 channels: u and W - 1 - u
-    sampled, vis = RefinementNet._sample(feats, anchors, K, size)
     swapped = anchors[:, :, [1, 0, 2, 3]]
     a = net._ground(feats, anchors, K, size, "o")
     b = net._ground(feats, swapped, K, size, "o")
@@ -156,6 +156,53 @@ def test_anchor_tokens_keep_each_anchor_apart():
     torch.testing.assert_close(net._ground(feats, moved, K, size, "o"), a)
     with pytest.raises(Exception, match="grounding_tokens"):
         ModelConfig(grounding_tokens="max")
+
+
+def test_hand_keypoint_tokens_carry_the_detection_relative_to_the_anchor():
+    """With `hand_keypoint_tokens`, each hand token ends in (keypoint - projected anchor) / KEYPOINT_SCALE_PX,
+    clipped, zero for an invisible anchor or a missing (NaN) keypoint; a model without it ignores keypoints."""
+    from dhoi_bench.core.model.network import KEYPOINT_CLIP, KEYPOINT_SCALE_PX
+
+    torch.manual_seed(0)
+    cfg = ModelConfig(**{**SMALL, "feature_dim": 1}, hand_keypoint_tokens=True)
+    net = RefinementNet(cfg)
+    d = cfg.anchor_dim
+    assert net.phi_h.in_features == 21 * (d + 3)
+    net.phi_h = torch.nn.Identity()
+    feats, anchors, K, size = _u_map_and_anchors()  # anchor 0 at (60, 60), 1 at (50, 40), 2 behind, 3 outside
+    kp = torch.tensor([[[[62.0, 56.0], [50.0 + 100.0, 40.0], [0.0, 0.0], [float("nan"), 0.0]]]])
+    out = net._ground(feats, anchors, K, size, "h", kp).view(1, 1, 4, d + 3)[..., -2:]
+    want = torch.tensor([[2.0 / KEYPOINT_SCALE_PX, -4.0 / KEYPOINT_SCALE_PX], [KEYPOINT_CLIP, 0.0], [0, 0], [0, 0]])
+    torch.testing.assert_close(out[0, 0], want)
+    full = RefinementNet(ModelConfig(**{**SMALL}, hand_keypoint_tokens=True))
+    z, y, n, cond = _inputs()
+    with pytest.raises(Exception, match="hand_keypoints"):
+        full(z, y, n, cond)
+    cond.hand_keypoints = torch.full((2, 6, 21, 2), 100.0)
+    for head in (full.head_h, full.head_o):
+        torch.nn.init.normal_(head[-1].weight, std=0.1)
+    a = full(z, y, n, cond)
+    cond.hand_keypoints = cond.hand_keypoints + 3.0
+    assert not torch.allclose(a, full(z, y, n, cond))
+    with pytest.raises(Exception, match="hand_keypoint_tokens needs"):
+        ModelConfig(grounding_tokens="mean", hand_keypoint_tokens=True)
+
+
+def test_network_hand_joints_are_in_the_joints_2d_order(tiny_synth):
+    """The hand anchors the keypoint tokens pair with `joints_2d` columns: the network's decoded GT joints,
+    projected, land on the dataset's 2D labels."""
+    from dhoi_bench.core.data.dexycb import DexYCB
+    from dhoi_bench.core.state import trajectory_to_state
+
+    clip = DexYCB(tiny_synth, "s0", "all")[0]
+    traj = clip.trajectory
+    net = RefinementNet(ModelConfig(**SMALL))
+    x = trajectory_to_state(traj, as_tensor=True).float()[None]
+    _, joints = net.decode_hand(x, torch.as_tensor(traj.betas, dtype=torch.float32)[None],
+                                torch.tensor([traj.side == "left"]))
+    uv, _ = project_points(joints, torch.as_tensor(traj.K, dtype=torch.float32)[None])
+    err = (uv[0] - torch.as_tensor(clip.joints_2d, dtype=torch.float32)).norm(dim=-1)
+    assert err.max() < 0.5, err.max()
 
 
 def test_parameter_count_of_default_model():

@@ -135,6 +135,33 @@ def test_cached_features_reach_the_grounding_module(tmp_path):
     assert not np.allclose(with_f.hand_trans, changed.hand_trans)
 
 
+def test_hand_keypoints_reach_the_hand_tokens(tmp_path):
+    """Cached 2D hand keypoints travel ClipPair -> WindowDataset -> RefineCond in training and ClipCond in
+    inference, and a model trained with `hand_keypoints` reads them (all clips carry them or none)."""
+    rng = np.random.default_rng(0)
+    pairs = [make_pair(40, s) for s in range(2)]
+    pairs = [ClipPair(p.gt, p.est, p.keypoints, p.image_size, rng.normal(size=(40, 8, 6, 8)).astype(np.float16),
+                      rng.uniform(100, 200, (40, 21, 2)).astype(np.float32)) for p in pairs]
+    ds = WindowDataset(pairs, window=16, stride=8)
+    item = ds[len(ds) - 1]
+    assert item["hand_keypoints"].shape == (16, 21, 2)
+    torch.testing.assert_close(item["hand_keypoints"], torch.from_numpy(pairs[1].hand_keypoints[24:40]))
+    bare = ClipPair(pairs[0].gt, pairs[0].est, KP, (320, 240), pairs[0].features)
+    with pytest.raises(ValidationError, match="hand keypoints"):
+        WindowDataset([pairs[0], bare], window=16, stride=8)
+    with pytest.raises(ShapeError, match="hand_keypoints"):
+        ClipPair(pairs[0].gt, pairs[0].est, KP, (320, 240), pairs[0].features, np.zeros((40, 20, 2), np.float32))
+    model = train(_cfg(tmp_path, steps=3, hand_keypoints=True, features=tmp_path), ds)["model"]
+    assert model.cfg.hand_keypoint_tokens and model.phi_h.in_features == 21 * (model.cfg.anchor_dim + 3)
+    y, f = pairs[0].est, torch.from_numpy(pairs[0].features)
+    kp = torch.from_numpy(pairs[0].hand_keypoints)
+    a = refine_clip(model, y, ClipCond(KP, f, (320, 240), kp), Diffusion(), window=16, stride=8)
+    b = refine_clip(model, y, ClipCond(KP, f, (320, 240), kp + 5.0), Diffusion(), window=16, stride=8)
+    assert not np.allclose(trajectory_to_state(a), trajectory_to_state(b))
+    with pytest.raises(ValidationError, match="hand_keypoints"):
+        refine_clip(model, y, ClipCond(KP, f, (320, 240)), Diffusion(), window=16, stride=8)
+
+
 def test_refine_clip_with_identity_network_returns_y():
     net = RefinementNet(ModelConfig(width=32, layers=1, heads=2))  # zero heads: x0_hat = y at every step
     y = make_pair(45, 3).est

@@ -21,7 +21,10 @@ Pipeline (each stage can be switched off in `ModelConfig` for the module ablatio
    C -> `anchor_dim`, zeroed when not visible, followed by the visibility flag; the A tokens of a frame are
    concatenated in anchor order and mapped to W (phi), so the network knows which feature came from which
    anchor (a localising encoder's features at a projected anchor say where the true keypoint lies relative to
-   it). "mean" (the paper's pooled form, kept as an ablation): the features averaged over the visible anchors (a
+   it). With `hand_keypoint_tokens` each hand anchor's token also carries the detected 2D keypoint of that joint
+   (`cond.hand_keypoints`, the default encoder's hand-crop stage) minus the anchor's projection, in units of
+   `KEYPOINT_SCALE_PX` and clipped to +-`KEYPOINT_CLIP`, zeroed when the anchor is not visible or the keypoint is
+   missing (NaN). "mean" (the paper's pooled form, kept as an ablation): the features averaged over the visible anchors (a
    frame with none gets zeros), then LayerNorm + linear C -> W. h_vis = h_geo + phi_h(...), o_vis = o_geo +
    phi_o(...). Skipped when no features are given.
 3. Interaction modelling (`interaction`): the 2T tokens [h_vis; o_vis] plus a learned stream embedding and the
@@ -50,6 +53,9 @@ from dhoi_bench.core.hand.mano import KEYPOINT21_FROM_MANO, TIP_IDS, ManoModel, 
 from dhoi_bench.core.rotations import rot6d_to_matrix
 from dhoi_bench.core.state import HAND_DIM, HAND_ROT6D, HAND_TRANS, OBJ_DIM, OBJ_ROT6D, OBJ_TRANS, STATE_DIM
 
+KEYPOINT_SCALE_PX = 8.0  # [px] unit of the keypoint-minus-anchor token entries
+KEYPOINT_CLIP = 4.0  # clip of those entries (+-32 px)
+
 __all__ = ["ModelConfig", "RefineCond", "RefinementNet", "SparseMano", "farthest_point_ids", "project_points"]
 
 
@@ -74,8 +80,12 @@ class ModelConfig:
     smooth_window: int = 0
     grounding_tokens: str = "anchor"
     anchor_dim: int = 16
+    hand_keypoint_tokens: bool = False
 
     def __post_init__(self) -> None:
+        if self.hand_keypoint_tokens and not (self.grounding and self.grounding_tokens == "anchor"):
+            raise ValidationError("ModelConfig.hand_keypoint_tokens needs grounding=True and grounding_tokens="
+                                  "'anchor' (the keypoints ride on the per-anchor hand tokens)")
         if self.grounding_tokens not in ("anchor", "mean"):
             raise ValidationError(f"ModelConfig.grounding_tokens: got {self.grounding_tokens!r}, expected 'anchor' "
                                   "(one token per anchor) or 'mean' (features averaged over the anchors)")
@@ -95,7 +105,8 @@ class ModelConfig:
 class RefineCond:
     """Per-batch conditioning. betas (B, 10); obj_keypoints (B, K, 3) [m] canonical object keypoints; is_left (B,)
     bool or None (all right hands); K (B, 3, 3) intrinsics [px] (needed for grounding); features (B, T, C, h, w)
-    or None; image_size (B, 2) = (width, height) [px] of the images the feature maps cover."""
+    or None; image_size (B, 2) = (width, height) [px] of the images the feature maps cover; hand_keypoints
+    (B, T, 21, 2) [px] detected 2D hand keypoints (common 21-joint order; NaN where missing) or None."""
 
     betas: torch.Tensor
     obj_keypoints: torch.Tensor
@@ -103,11 +114,12 @@ class RefineCond:
     K: torch.Tensor | None = None
     features: torch.Tensor | None = None
     image_size: torch.Tensor | None = None
+    hand_keypoints: torch.Tensor | None = None
 
     def to(self, device) -> "RefineCond":
         mv = lambda v: None if v is None else v.to(device)  # noqa: E731
         return RefineCond(mv(self.betas), mv(self.obj_keypoints), mv(self.is_left), mv(self.K), mv(self.features),
-                          mv(self.image_size))
+                          mv(self.image_size), mv(self.hand_keypoints))
 
 
 def farthest_point_ids(points: np.ndarray, k: int) -> np.ndarray:
@@ -247,7 +259,7 @@ class RefinementNet(nn.Module):
             C, d = cfg.feature_dim, cfg.anchor_dim
             self.token_h = nn.Sequential(nn.LayerNorm(C), nn.Linear(C, d))
             self.token_o = nn.Sequential(nn.LayerNorm(C), nn.Linear(C, d))
-            self.phi_h = nn.Linear(21 * (d + 1), W)
+            self.phi_h = nn.Linear(21 * (d + 1 + 2 * cfg.hand_keypoint_tokens), W)
             self.phi_o = nn.Linear(Kp * (d + 1), W)
         if cfg.interaction:
             self.stream_emb = nn.Parameter(torch.zeros(2, W))
@@ -295,9 +307,9 @@ class RefinementNet(nn.Module):
     # ------------------------------------------------------------------------------------------- grounding
     @staticmethod
     def _sample(feats: torch.Tensor, anchors: torch.Tensor, K: torch.Tensor, size: torch.Tensor
-                ) -> tuple[torch.Tensor, torch.Tensor]:
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """feats (B, T, C, h, w), anchors (B, T, A, 3), K (B, 3, 3), size (B, 2) -> (features at the projected
-        anchors (B, T, A, C), visible (B, T, A) bool)."""
+        anchors (B, T, A, C), visible (B, T, A) bool, projections (B, T, A, 2) [px])."""
         B, T, C, h, w = feats.shape
         uv, depth = project_points(anchors, K)
         wh = size.to(uv.dtype)[:, None, None, :]
@@ -305,18 +317,23 @@ class RefinementNet(nn.Module):
         vis = (depth > 1e-3) & (grid.abs() <= 1.0).all(-1)  # (B, T, A)
         sampled = nn.functional.grid_sample(feats.reshape(B * T, C, h, w), grid.reshape(B * T, 1, -1, 2).to(feats.dtype),
                                             mode="bilinear", padding_mode="zeros", align_corners=False)
-        return sampled.reshape(B, T, C, -1).transpose(-1, -2), vis
+        return sampled.reshape(B, T, C, -1).transpose(-1, -2), vis, uv
 
     def _ground(self, feats: torch.Tensor, anchors: torch.Tensor, K: torch.Tensor, size: torch.Tensor,
-                stream: str) -> torch.Tensor:
-        """Eq. proj_fusion for stream "h" or "o" -> (B, T, W) (module docstring, stage 2)."""
-        sampled, vis = self._sample(feats, anchors, K, size)
+                stream: str, keypoints: torch.Tensor | None = None) -> torch.Tensor:
+        """Eq. proj_fusion for stream "h" or "o" -> (B, T, W) (module docstring, stage 2); `keypoints`
+        (B, T, A, 2) [px] the detected 2D keypoints of the anchors (hand stream with `hand_keypoint_tokens`)."""
+        sampled, vis, uv = self._sample(feats, anchors, K, size)
         m = vis.to(sampled.dtype)[..., None]  # (B, T, A, 1)
         phi = self.phi_h if stream == "h" else self.phi_o
         if self.cfg.grounding_tokens == "mean":
             return phi((sampled * m).sum(-2) / m.sum(-2).clamp(min=1.0))
         tokens = (self.token_h if stream == "h" else self.token_o)(sampled) * m  # (B, T, A, anchor_dim)
-        return phi(torch.cat([tokens, m], dim=-1).flatten(-2))
+        parts = [tokens, m]
+        if keypoints is not None:
+            delta = ((keypoints.to(uv.dtype) - uv) / KEYPOINT_SCALE_PX).clamp(-KEYPOINT_CLIP, KEYPOINT_CLIP)
+            parts.append(torch.nan_to_num(delta, nan=0.0) * m.to(delta.dtype))
+        return phi(torch.cat([q.to(sampled.dtype) for q in parts], dim=-1).flatten(-2))
 
     # ------------------------------------------------------------------------------------------- forward
     def forward(self, z: torch.Tensor, y: torch.Tensor, n: torch.Tensor, cond: RefineCond) -> torch.Tensor:
@@ -353,7 +370,16 @@ class RefinementNet(nn.Module):
             f = cond.features
             if f.ndim != 5 or f.shape[:2] != (B, T) or f.shape[2] != cfg.feature_dim:
                 raise ShapeError(f"cond.features: got {tuple(f.shape)}, expected ({B}, {T}, {cfg.feature_dim}, h, w)")
-            h = h + self._ground(f.to(h.dtype), joints[B:], cond.K, cond.image_size, "h")
+            kp = None
+            if cfg.hand_keypoint_tokens:
+                kp = cond.hand_keypoints
+                if kp is None:
+                    raise ValidationError("RefinementNet: this model reads detected 2D hand keypoints "
+                                          "(hand_keypoint_tokens); give cond.hand_keypoints (`dhoi-bench data "
+                                          "features` caches them beside the features)")
+                if kp.shape != (B, T, 21, 2):
+                    raise ShapeError(f"cond.hand_keypoints: got {tuple(kp.shape)}, expected ({B}, {T}, 21, 2)")
+            h = h + self._ground(f.to(h.dtype), joints[B:], cond.K, cond.image_size, "h", kp)
             o = o + self._ground(f.to(h.dtype), kps[B:], cond.K, cond.image_size, "o")
         if cfg.interaction:
             tokens = torch.cat([h + self.stream_emb[0] + pos, o + self.stream_emb[1] + pos], dim=1)  # (B, 2T, W)

@@ -58,14 +58,15 @@ PhysicsFn = Callable[[torch.Tensor, torch.Tensor, Mapping[str, torch.Tensor]], M
 @dataclass(frozen=True)
 class ClipPair:
     """One training clip: GT `gt` and framewise estimate `est` (same frames), canonical object keypoints (9, 3)
-    [m], the image size (width, height) [px] or None, and the cached visual features (T, C, h, w) float16 of
-    its frames or None (visual grounding off)."""
+    [m], the image size (width, height) [px] or None, the cached visual features (T, C, h, w) float16 of
+    its frames or None (visual grounding off), and the detected 2D hand keypoints (T, 21, 2) [px] or None."""
 
     gt: HOITrajectory
     est: HOITrajectory
     keypoints: np.ndarray
     image_size: tuple[int, int] | None = None
     features: np.ndarray | None = None
+    hand_keypoints: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.gt.num_frames != self.est.num_frames:
@@ -74,6 +75,9 @@ class ClipPair:
         if self.features is not None and (self.features.ndim != 4 or len(self.features) != self.gt.num_frames):
             raise ShapeError(f"ClipPair {self.gt.clip_id}: features {self.features.shape}, expected "
                              f"({self.gt.num_frames}, C, h, w)")
+        if self.hand_keypoints is not None and self.hand_keypoints.shape != (self.gt.num_frames, 21, 2):
+            raise ShapeError(f"ClipPair {self.gt.clip_id}: hand_keypoints {self.hand_keypoints.shape}, expected "
+                             f"({self.gt.num_frames}, 21, 2)")
 
 
 def window_starts(T: int, window: int, stride: int) -> list[int]:
@@ -99,8 +103,8 @@ def _pad_edge(x: torch.Tensor, length: int) -> torch.Tensor:
 class WindowDataset(Dataset):
     """Fixed-length windows over clips. Items are dicts of tensors: x0 (T, D), y (T, D), valid (T,) bool (GT
     valid, False on padding), contact (T,) bool, betas (10,) (of the estimate), keypoints (9, 3), K (3, 3),
-    image_size (2,), is_left () bool, clip () long (index into `pairs`), start () long, and features
-    (T, C, h, w) float32 when the pairs carry them (all or none must)."""
+    image_size (2,), is_left () bool, clip () long (index into `pairs`), start () long, features
+    (T, C, h, w) float32 and hand_keypoints (T, 21, 2) when the pairs carry them (all or none must)."""
 
     def __init__(self, pairs: Sequence[ClipPair], window: int = 32, stride: int = 16) -> None:
         if not pairs:
@@ -114,6 +118,9 @@ class WindowDataset(Dataset):
             raise ValidationError(f"WindowDataset: the clips' features differ in presence or shape ({dims}); give "
                                   "every clip features from one encoder, or none")
         self.feature_dim = None if None in dims else int(next(iter(dims))[0])
+        if len({p.hand_keypoints is None for p in self.pairs}) > 1:
+            raise ValidationError("WindowDataset: some clips carry hand keypoints and some do not; give them to "
+                                  "every clip or to none")
 
     def __len__(self) -> int:
         return len(self.index)
@@ -138,6 +145,8 @@ class WindowDataset(Dataset):
         }
         if p.features is not None:
             item["features"] = _pad_edge(torch.from_numpy(p.features[s:e]).float(), W)
+        if p.hand_keypoints is not None:
+            item["hand_keypoints"] = _pad_edge(torch.from_numpy(p.hand_keypoints[s:e]).float(), W)
         return item
 
 
@@ -147,7 +156,7 @@ def collate(items: Sequence[Mapping[str, torch.Tensor]]) -> dict[str, torch.Tens
 
 def batch_cond(batch: Mapping[str, torch.Tensor]) -> RefineCond:
     return RefineCond(batch["betas"], batch["keypoints"], batch["is_left"], batch["K"], batch.get("features"),
-                      batch["image_size"])
+                      batch["image_size"], batch.get("hand_keypoints"))
 
 
 # ------------------------------------------------------------------------------------------------ loss
@@ -201,10 +210,12 @@ def make_physics_fn(contexts: Sequence[Any], stats: Any, use_dyn: bool = True, u
 # ------------------------------------------------------------------------------------------------ configs
 def model_config_from(cfg: Any, feature_dim: int | None = None) -> ModelConfig:
     """ModelConfig from a TrainConfig (fields geometric, grounding, grounding_tokens, interaction, width, layers,
-    heads, smooth_window); `feature_dim` = C of the training features (None: no features, ModelConfig's default)."""
+    heads, smooth_window, hand_keypoints); `feature_dim` = C of the training features (None: no features,
+    ModelConfig's default)."""
     extra = {} if feature_dim is None else {"feature_dim": feature_dim}
     return ModelConfig(geometric=cfg.geometric, grounding=cfg.grounding, interaction=cfg.interaction,
                        grounding_tokens=cfg.grounding_tokens,
+                       hand_keypoint_tokens=bool(getattr(cfg, "hand_keypoints", False)),
                        width=cfg.width, layers=cfg.layers, heads=cfg.heads,
                        smooth_window=cfg.smooth_window, **extra)
 
@@ -403,11 +414,13 @@ def train(cfg: Any, dataset: WindowDataset, physics: PhysicsFn | None = None, st
 @dataclass(frozen=True)
 class ClipCond:
     """Conditioning of one whole clip for `refine_clip`: canonical object keypoints (9, 3) [m]; optional
-    per-frame features (T, C, h, w) and the image size (width, height) [px] they cover."""
+    per-frame features (T, C, h, w) and the image size (width, height) [px] they cover; optional detected 2D
+    hand keypoints (T, 21, 2) [px]."""
 
     keypoints: np.ndarray
     features: torch.Tensor | None = None
     image_size: tuple[int, int] | None = None
+    hand_keypoints: torch.Tensor | None = None
 
 
 @torch.no_grad()
@@ -440,11 +453,15 @@ def refine_clip(model: RefinementNet, y_traj: HOITrajectory, cond: ClipCond | No
         feats = None
         if cond.features is not None:
             feats = torch.stack([_pad_edge(cond.features[s:s + window], window) for s in chunk]).to(dev, torch.float32)
+        hkp = None
+        if cond.hand_keypoints is not None:
+            hkp = torch.stack([_pad_edge(torch.as_tensor(cond.hand_keypoints[s:s + window]), window)
+                               for s in chunk]).to(dev, torch.float32)
         B = len(chunk)
         rc = RefineCond(torch.as_tensor(y_traj.betas, dtype=torch.float32).expand(B, 10).to(dev),
                         torch.as_tensor(cond.keypoints, dtype=torch.float32).expand(B, -1, 3).to(dev),
                         torch.full((B,), y_traj.side == "left", device=dev), K.expand(B, 3, 3).to(dev), feats,
-                        size.expand(B, 2).to(dev))
+                        size.expand(B, 2).to(dev), hkp)
         x = diffusion.sample(lambda z, yy, n: model(z, yy, n, rc), ys, sampler=sampler, generator=g)
         for i, s in enumerate(chunk):
             e = min(s + window, T)
