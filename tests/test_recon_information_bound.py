@@ -86,3 +86,32 @@ def test_fit_2d_pose_fits_exact_2d_joints_and_keeps_a_pose_that_already_fits(bou
     assert before > 1.0 and after < 0.05 * before, (before, after)
     kept = bound.fit_2d_pose(layer, gt_rot, betas, trans, eye, zero, uv, K)
     np.testing.assert_allclose(kept, gt, atol=1e-9)
+
+
+def test_robust_pose_fit_discounts_an_outlying_keypoint(bound):
+    """One keypoint 25 px off per frame: the Huber-reweighted fit lands nearer the true pose than least squares,
+    and a zero weight removes that keypoint from the fit altogether."""
+    import torch
+
+    from dhoi_bench.core.hand.mano import ManoLayer, load_mano
+
+    layer = ManoLayer(load_mano(None, "right")).double()
+    rng = np.random.default_rng(2)
+    F = 3
+    rot = Rotation.from_rotvec(rng.normal(0.0, 0.2, (F * 16, 3))).as_matrix().reshape(F, 16, 3, 3)
+    trans = np.tile([0.0, 0.0, 0.6], (F, 1))
+    betas = np.zeros(10)
+    with torch.no_grad():
+        gt = layer.forward_rotmats(torch.as_tensor(rot), torch.as_tensor(betas).expand(F, 10),
+                                   torch.as_tensor(trans)).joints.numpy()
+    uv = _project(gt)
+    uv[:, 8] += 25.0  # the index tip
+    eye, zero = np.eye(3), np.zeros(3)
+    plain = bound.fit_2d_pose(layer, rot, betas, trans, eye, zero, uv, K, reg=1.0)
+    robust = bound.fit_2d_pose_robust(layer, rot, betas, trans, eye, zero, uv, K, reg=1.0, rounds=2)
+    w = np.ones((F, 21))
+    w[:, 8] = 0.0
+    dropped = bound.fit_2d_pose(layer, rot, betas, trans, eye, zero, uv, K, reg=1.0, weights=w)
+    err = {k: np.linalg.norm(j - gt, axis=-1).mean() for k, j in (("plain", plain), ("robust", robust),
+                                                                   ("dropped", dropped))}
+    assert err["robust"] < 0.5 * err["plain"] and err["dropped"] < 1e-6, err
