@@ -110,19 +110,21 @@ def fit_2d(j_cam: np.ndarray, uv: np.ndarray, K: np.ndarray, iters: int = 15) ->
 
 def fit_2d_pose(layer, rotmats: np.ndarray, betas: np.ndarray, trans: np.ndarray, R_cam: np.ndarray,
                 centre: np.ndarray, uv: np.ndarray, K: np.ndarray, reg: float = 1.0, iters: int = 8,
-                eps: float = 1e-6) -> np.ndarray:
+                eps: float = 1e-6, weights: np.ndarray | None = None) -> np.ndarray:
     """Per frame, corrections of all 16 rotations (axis-angle w (16, 3) [rad], R_j <- exp(w_j) R_j) and of the
     MANO translation (3,) [m] that best reproject the hand's joints onto uv (F, 21, 2) [px], with a Tikhonov term
     reg |w|^2 [px^2 / rad^2] (small: among the poses that fit the 2D joints, the one closest to the estimate).
     rotmats (F, 16, 3, 3), betas (10,), trans (F, 3) [m] in the trajectory frame; p_cam = R_cam (p - centre);
-    K (3, 3). Levenberg-Marquardt with forward-difference Jacobians (float64). -> joints (F, 21, 3) [m],
-    trajectory frame."""
+    K (3, 3); `weights` (F, 21) scale each keypoint's squared pixel residual (None: 1). Levenberg-Marquardt with
+    forward-difference Jacobians (float64). -> joints (F, 21, 3) [m], trajectory frame."""
     from dhoi_bench.core.rotations import axis_angle_to_matrix
 
     rot, tr = torch.as_tensor(rotmats), torch.as_tensor(trans)
     b = torch.as_tensor(betas, dtype=rot.dtype)
     Rc, cc, Kt, target = (torch.as_tensor(a, dtype=rot.dtype) for a in (R_cam, centre, K, uv))
     frames = torch.arange(len(rot))
+    sw = torch.ones(uv.shape[:2], dtype=rot.dtype) if weights is None else torch.as_tensor(weights, dtype=rot.dtype)
+    sw = sw.sqrt()[..., None]
 
     def joints_of(p: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
         rm = axis_angle_to_matrix(p[:, :48].reshape(-1, 16, 3)) @ rot[idx]
@@ -130,7 +132,7 @@ def fit_2d_pose(layer, rotmats: np.ndarray, betas: np.ndarray, trans: np.ndarray
             return layer.forward_rotmats(rm, b.expand(len(idx), 10), tr[idx] + p[:, 48:]).joints
 
     def res_of(p: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-        px = _project_px((joints_of(p, idx) - cc) @ Rc.T, Kt) - target[idx]
+        px = (_project_px((joints_of(p, idx) - cc) @ Rc.T, Kt) - target[idx]) * sw[idx]
         return torch.cat([px.reshape(len(idx), -1), reg ** 0.5 * p[:, :48]], -1)
 
     def jac(p: torch.Tensor) -> torch.Tensor:
@@ -141,6 +143,21 @@ def fit_2d_pose(layer, rotmats: np.ndarray, betas: np.ndarray, trans: np.ndarray
 
     p = levenberg_marquardt(lambda q: res_of(q, frames), jac, torch.zeros(len(rot), 51, dtype=rot.dtype), iters)
     return joints_of(p, frames).numpy()
+
+
+def fit_2d_pose_robust(layer, rotmats: np.ndarray, betas: np.ndarray, trans: np.ndarray, R_cam: np.ndarray,
+                       centre: np.ndarray, uv: np.ndarray, K: np.ndarray, reg: float, delta: float = 2.0,
+                       rounds: int = 1) -> np.ndarray:
+    """`fit_2d_pose` made robust to outlying keypoints by iteratively reweighted least squares with Huber
+    weights min(1, delta / r) [r, delta px] on each keypoint's residual at the previous fit, each round refitted
+    from the estimate. -> joints (F, 21, 3) [m], trajectory frame."""
+    j = fit_2d_pose(layer, rotmats, betas, trans, R_cam, centre, uv, K, reg=reg)
+    for _ in range(rounds):
+        q = ((j - centre) @ R_cam.T) @ K.T
+        r = np.linalg.norm(q[..., :2] / q[..., 2:] - uv, axis=-1)
+        j = fit_2d_pose(layer, rotmats, betas, trans, R_cam, centre, uv, K, reg=reg,
+                        weights=np.minimum(1.0, delta / np.maximum(r, 1e-9)))
+    return j
 
 
 def shrink_betas(betas: np.ndarray, mean: np.ndarray, var: float, u: np.ndarray, size_std: float,
@@ -179,18 +196,23 @@ def main() -> None:
     layers = {s: ManoLayer(load_mano(None, side=s)).double() for s in ("right", "left")}
     clips = list(DexYCB(args.root, "s0", "test", hand_models=layers))
     sigmas = (0.0, ESTIMATE_PX, ENCODER_PX)
+    pose_sigmas = (0.0, 0.5, 1.0, HAND_STAGE_PX, ESTIMATE_PX)
     rows = ["input estimates", "oracle global orientation", "oracle articulation",
             "oracle orientation + articulation (the state the network refines; only the shape error left)",
             "oracle shape (betas)", "betas shrunk to the population prior (Bayes; prior from the train subjects)",
             f"ideal temporal smoothing (error's part slower than a {args.smooth}-frame Hann window kept)"]
     rows += [f"2D fit of orientation + wrist, sigma {s:g} px" for s in sigmas]
     rows += ["2D fit of all 16 rotations + wrist, sigma 0 px (the pose closest to the estimate)"]
-    rows += [f"2D fit of all 16 rotations + wrist, sigma {s:g} px (MAP with the estimate as prior)" for s in sigmas[1:]]
+    pose_rows = ["2D fit of all 16 rotations + wrist, sigma 0 px (the pose closest to the estimate)"]
+    pose_rows += [f"2D fit of all 16 rotations + wrist, sigma {s:g} px (MAP with the estimate as prior)"
+                  for s in pose_sigmas[1:]]
+    rows += pose_rows
     from dhoi_bench.core.inputs.hand_keypoints import KEYPOINT_DIR, find_hand_keypoints, load_hand_keypoints
     use_kp = (kp_dir / KEYPOINT_DIR).is_dir()
+    kp_rows = [f"2D fit of all 16 rotations + wrist to the default encoder's hand keypoints (MAP, sigma "
+               f"{HAND_STAGE_PX:g} px)", "same, robust (Huber weights at 2 px, one reweighting)"]
     if use_kp:
-        rows += [f"2D fit of all 16 rotations + wrist to the default encoder's hand keypoints (MAP, sigma "
-                 f"{HAND_STAGE_PX:g} px)"]
+        rows += kp_rows
     acc = {r: {"err": [], "pa": []} for r in rows}
     subjects = {c.trajectory.clip_id.split("_")[0]: c.trajectory.betas
                 for c in DexYCB(args.root, "s0", "train", hand_models=layers)}
@@ -230,7 +252,7 @@ def main() -> None:
                 full = je_cam.copy()
                 full[ok] = fitted
                 variants[name] = full @ R + c  # back to the trajectory frame (rotation-invariant metrics anyway)
-            for s, name in zip(sigmas, rows[10:]):
+            for s, name in zip(pose_sigmas, pose_rows):
                 full = je.copy()
                 reg = (s / hand.pose_prior) ** 2 if s else 1.0  # [px^2 / rad^2]
                 full[ok] = fit_2d_pose(layer, est.hand_rotmats[ok], est.betas, est.hand_trans[ok], R, c,
@@ -239,9 +261,12 @@ def main() -> None:
             if use_kp:
                 kp = load_hand_keypoints(find_hand_keypoints(kp_dir, gt.clip_id))[0].astype(np.float64)
                 full = je.copy()
-                full[ok] = fit_2d_pose(layer, est.hand_rotmats[ok], est.betas, est.hand_trans[ok], R, c, kp[ok],
-                                       gt.K, reg=(HAND_STAGE_PX / hand.pose_prior) ** 2)
-                variants[rows[13]] = full
+                args_kp = (layer, est.hand_rotmats[ok], est.betas, est.hand_trans[ok], R, c, kp[ok], gt.K)
+                full[ok] = fit_2d_pose(*args_kp, reg=(HAND_STAGE_PX / hand.pose_prior) ** 2)
+                variants[kp_rows[0]] = full
+                full = je.copy()
+                full[ok] = fit_2d_pose_robust(*args_kp, reg=(HAND_STAGE_PX / hand.pose_prior) ** 2)
+                variants[kp_rows[1]] = full
             for name, jj in variants.items():
                 acc[name]["err"].append(M.mpjpe_per_frame(jj[ok], jg[ok], 0))
                 acc[name]["pa"].append(M.pa_mpjpe_per_frame(jj[ok], jg[ok]))
@@ -257,7 +282,8 @@ def main() -> None:
         pa = 1e3 * np.concatenate(acc[name]["pa"]).mean()
         lines.append(f"| {name} | {e:.2f} | {100 * (e / base - 1):+.1f} % | {pa:.2f} |")
     lines += ["", f"2D fit sigmas: {ESTIMATE_PX} px is the simulated estimate's own mean reprojection error, "
-              f"{ENCODER_PX} px the default encoder's (`leaderboards/encoder_keypoints_synth.md`). Shrinkage: "
+              f"{ENCODER_PX} px the default encoder's first stage (`leaderboards/encoder_keypoints_synth.md`), "
+              f"{HAND_STAGE_PX} px both stages' (`leaderboards/hand_keypoints_synth.md`). Shrinkage: "
               f"{len(pop)} train subjects, prior variance {pop_var:.2f} per dim. Run time "
               f"{time.perf_counter() - t0:.0f} s."]
     text = "\n".join(lines) + "\n"
