@@ -13,8 +13,8 @@ fitted nu, all modules), with visual grounding on the cached features (`--featur
 one variant's change, for every seed of `--seeds` (`TrainConfig.seed`) and every output filter of `--filters`
 (`TrainConfig.smooth_window`: 11 = the Savitzky-Golay output filter, 0 = off). Each is scored like
 `dhoi-bench reconstruct` on one set of simulated `dexycb` val / test estimates (seed 0, written once to
-OUT/estimates). Identical configurations train once (full serves three rows): 15 configurations x 2 filters x
-3 seeds = 90 training runs by default, minutes per run on 2 cores. A "main" section scores the shipped
+OUT/estimates). Identical configurations train once (full serves three rows): 16 configurations x 2 filters x
+3 seeds = 96 training runs by default, minutes per run on 2 cores. A "main" section scores the shipped
 checkpoint (`core/assets/dynamichoi_default.pt`, `scripts/train_default_model.py`'s recipe) once; its input
 estimates and Savitzky-Golay smoothing rows (no training seed) head every table.
 
@@ -57,7 +57,8 @@ TABLES = {"module": "Modules", "loss": "Loss terms", "distribution": "Actuation 
 METRICS = ("mpjpe_mm", "pa_mpjpe_mm", "accel_mm_f2", "adds_auc10", "ho_offset_mm", "auc", "add_auc10",
            "deg5cm5_pct", "obj_accel_mm_f2")
 MODEL_ROW = "DynamicHOI"  # the refined row of `reconstruct`'s metrics.json; its other rows are the baselines
-PAIR_FIELDS = ("root", "split", "estimator_profile", "max_clips", "estimate_seeds", "features", "seed")
+PAIR_FIELDS = ("root", "split", "estimator_profile", "max_clips", "estimate_seeds", "features", "hand_keypoints",
+               "seed")
 """The TrainConfig fields `dhoi_bench.training.build_pairs` reads: runs equal in them share training pairs."""
 NAME = "reconstruction_ablations_synth"
 
@@ -78,6 +79,7 @@ VARIANTS = (
     Variant("module", "w/o grounding", (("grounding", False),)),
     Variant("module", "mean grounding tokens", (("grounding_tokens", "mean"),)),
     Variant("module", "w/o interaction", (("interaction", False),)),
+    Variant("module", "+ hand keypoint tokens", (("hand_keypoints", True),)),
     Variant("loss", "L_diff", (("use_dyn", False), ("use_act", False))),
     Variant("loss", "L_diff + L_dyn", (("use_act", False),)),
     Variant("loss", "L_diff + L_dyn, squared penalty", (("use_act", False), ("dyn_penalty", "squared"))),
@@ -403,12 +405,18 @@ def _estimates(root: Path, path: Path) -> Path:
 
 
 def _score(cfg: TablesConfig, estimates: Path, checkpoint: Path | None, out: Path) -> dict:
-    """`reconstruct`'s metrics.json of `checkpoint` (None: the shipped one), computed unless `out` has it."""
-    from dhoi_bench.reconstruct import reconstruct
+    """`reconstruct`'s metrics.json of `checkpoint` (None: the shipped one), computed unless `out` has it for
+    the same checkpoint file (its sha256 is kept in `out/checkpoint.sha256`, so a replaced asset is rescored)."""
+    import hashlib
 
-    if not (out / "metrics.json").is_file():
+    from dhoi_bench.reconstruct import default_checkpoint, reconstruct
+
+    digest = hashlib.sha256(Path(checkpoint or default_checkpoint()).read_bytes()).hexdigest()
+    stamp = out / "checkpoint.sha256"
+    if not ((out / "metrics.json").is_file() and stamp.is_file() and stamp.read_text().strip() == digest):
         reconstruct(ReconstructConfig(root=cfg.root, estimates=estimates, checkpoint=checkpoint,
                                       features=cfg.features, out=out))
+        atomic_write_bytes(stamp, lambda f: f.write(digest.encode()))
     return json.loads((out / "metrics.json").read_text())
 
 

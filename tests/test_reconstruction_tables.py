@@ -46,8 +46,8 @@ def test_base_is_the_shipped_recipe_with_grounding_and_physics(rt, base):
 
 def test_default_grid_is_variants_x_filters_x_seeds_with_identical_configs_trained_once(rt, base, tmp_path):
     grid = rt.run_grid(base, rt.VARIANTS, (11, 0), (0, 1, 2), tmp_path)
-    # 17 rows, of which "L_diff + L_dyn + L_act" and "Student-t, fitted nu" are the full model: 15 configs.
-    assert len(rt.VARIANTS) == 17 and len(grid) == 15 * 2 * 3
+    # 18 rows, of which "L_diff + L_dyn + L_act" and "Student-t, fitted nu" are the full model: 16 configs.
+    assert len(rt.VARIANTS) == 18 and len(grid) == 16 * 2 * 3
     assert len({r.name for r in grid}) == len(grid) and len({r.config for r in grid}) == len(grid)
     full = [r for r in grid if r.variants[0] == "full"]
     assert len(full) == 6
@@ -61,6 +61,8 @@ def test_default_grid_is_variants_x_filters_x_seeds_with_identical_configs_train
     nu5 = by_name["fixed_nu_5-sg11-seed1"].config
     assert (nu5.prior, nu5.prior_nu, nu5.use_dyn, nu5.use_act) == ("student_t_fixed_nu", 5.0, True, True)
     assert by_name["l_diff-sg11-seed0"].variants == ("L_diff",)
+    kp = by_name["hand_keypoint_tokens-sg11-seed0"].config
+    assert kp.hand_keypoints and replace(kp, out=base.out) == replace(base, hand_keypoints=True)
     assert not by_name["l_diff-sg11-seed0"].config.use_dyn and not by_name["l_diff-sg11-seed0"].config.use_act
 
 
@@ -70,7 +72,7 @@ def test_dedup_follows_the_configs_not_the_names(rt, base, tmp_path):
     serves = {r.name: r.variants for r in grid}
     assert serves["full-sg11-seed0"] == ("full", "L_diff + L_dyn", "L_diff + L_dyn + L_act", "Student-t, fitted nu")
     assert serves["l_diff-sg11-seed0"] == ("L_diff", "L_diff + L_act")
-    assert len(grid) == 13  # "prediction's forces" differs from L_diff in act_forces, unused without L_act
+    assert len(grid) == 14  # "prediction's forces" differs from L_diff in act_forces, unused without L_act
 
 
 def test_runs_option_selects_the_runs_serving_the_variants(rt, base, tmp_path):
@@ -188,7 +190,7 @@ def test_tables_mark_missing_runs(rt, base, tmp_path):
                        "w_o_interaction-sg11-seed2"]
     prov = rt.provenance("0123456789abcdef", cfg, base, 48, missing, len(grid))
     assert "commit 0123456" in prov and "600 steps" in prov and "seeds 0, 1, 2" in prov and "(48 clips)" in prov
-    assert f"PARTIAL: 4 of 90 runs missing ({', '.join(missing)})" in prov
+    assert f"PARTIAL: 4 of 96 runs missing ({', '.join(missing)})" in prov
     assert "all 72 runs finished" in rt.provenance("abc", cfg, base, 48, [], 72)
     md = rt.render_markdown(sections, prov, rt.command_line(cfg))
     on = _rows(md, "Modules, output filter on (Savitzky-Golay, window 11)")
