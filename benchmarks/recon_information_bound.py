@@ -25,7 +25,11 @@ way `core/eval/calibration.py` does (MPJPE root-relative at the wrist, PA-MPJPE;
 - the same MAP fit to the default encoder's own hand keypoints (both stages, read from the `dhoi-bench data
   features` cache, `--keypoints`), with sigma its measured mean error (`leaderboards/hand_keypoints_synth.md`):
   what per-frame fusion of the shipped image evidence gives, with its real (heavy-tailed, image-dependent)
-  errors instead of Gaussian noise. Skipped when the cache is missing.
+  errors instead of Gaussian noise; also Huber-reweighted (`fit_2d_pose_robust`) against its outliers. Skipped
+  when the cache is missing;
+- temporal fusion (rows "+ correction low-passed"): the fit's per-frame correction (fitted joints minus the
+  estimate's) low-passed by the `--smooth` Hann window before it is added back: a refiner that sees a window can
+  average keypoint noise that is independent across frames, while the estimate's error is mostly slow.
 The issue's 15 % MPJPE target was set from such a fit under the earlier error model (isotropic 3D orientation
 error: 11.59 -> 8.76 mm with 2 px keypoints); the table shows what the fits find under the current,
 WiLoR-calibrated one (small reprojection error, out-of-plane rotation larger than in-plane). The full-pose fits
@@ -180,6 +184,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--smooth", type=int, default=31, help="Hann window of the ideal smoother [frames]")
     ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--max-clips", type=int, default=None, help="only the first N test clips (a quick check)")
     ap.add_argument("--keypoints", type=Path, default=None,
                     help="feature cache holding hand_keypoints/ (default ROOT/features)")
     args = ap.parse_args()
@@ -194,7 +199,7 @@ def main() -> None:
 
     t0 = time.perf_counter()
     layers = {s: ManoLayer(load_mano(None, side=s)).double() for s in ("right", "left")}
-    clips = list(DexYCB(args.root, "s0", "test", hand_models=layers))
+    clips = list(DexYCB(args.root, "s0", "test", hand_models=layers))[:args.max_clips]
     sigmas = (0.0, ESTIMATE_PX, ENCODER_PX)
     pose_sigmas = (0.0, 0.5, 1.0, HAND_STAGE_PX, ESTIMATE_PX)
     rows = ["input estimates", "oracle global orientation", "oracle articulation",
@@ -202,15 +207,17 @@ def main() -> None:
             "oracle shape (betas)", "betas shrunk to the population prior (Bayes; prior from the train subjects)",
             f"ideal temporal smoothing (error's part slower than a {args.smooth}-frame Hann window kept)"]
     rows += [f"2D fit of orientation + wrist, sigma {s:g} px" for s in sigmas]
-    rows += ["2D fit of all 16 rotations + wrist, sigma 0 px (the pose closest to the estimate)"]
     pose_rows = ["2D fit of all 16 rotations + wrist, sigma 0 px (the pose closest to the estimate)"]
     pose_rows += [f"2D fit of all 16 rotations + wrist, sigma {s:g} px (MAP with the estimate as prior)"
                   for s in pose_sigmas[1:]]
     rows += pose_rows
     from dhoi_bench.core.inputs.hand_keypoints import KEYPOINT_DIR, find_hand_keypoints, load_hand_keypoints
     use_kp = (kp_dir / KEYPOINT_DIR).is_dir()
+    lp = f" + correction low-passed over {args.smooth} frames"
+    rows += [pose_rows[-1] + lp]
     kp_rows = [f"2D fit of all 16 rotations + wrist to the default encoder's hand keypoints (MAP, sigma "
                f"{HAND_STAGE_PX:g} px)", "same, robust (Huber weights at 2 px, one reweighting)"]
+    kp_rows += [kp_rows[0] + lp, "same, robust" + lp]
     if use_kp:
         rows += kp_rows
     acc = {r: {"err": [], "pa": []} for r in rows}
@@ -267,6 +274,10 @@ def main() -> None:
                 full = je.copy()
                 full[ok] = fit_2d_pose_robust(*args_kp, reg=(HAND_STAGE_PX / hand.pose_prior) ** 2)
                 variants[kp_rows[1]] = full
+            for name in ([pose_rows[-1]] + kp_rows[:2] if use_kp else [pose_rows[-1]]):
+                full = je.copy()
+                full[ok] = je[ok] + lowpass(variants[name][ok] - je[ok], args.smooth)
+                variants[name + lp if name != kp_rows[1] else "same, robust" + lp] = full
             for name, jj in variants.items():
                 acc[name]["err"].append(M.mpjpe_per_frame(jj[ok], jg[ok], 0))
                 acc[name]["pa"].append(M.pa_mpjpe_per_frame(jj[ok], jg[ok]))
@@ -283,7 +294,9 @@ def main() -> None:
         lines.append(f"| {name} | {e:.2f} | {100 * (e / base - 1):+.1f} % | {pa:.2f} |")
     lines += ["", f"2D fit sigmas: {ESTIMATE_PX} px is the simulated estimate's own mean reprojection error, "
               f"{ENCODER_PX} px the default encoder's first stage (`leaderboards/encoder_keypoints_synth.md`), "
-              f"{HAND_STAGE_PX} px both stages' (`leaderboards/hand_keypoints_synth.md`). Shrinkage: "
+              f"{HAND_STAGE_PX} px both stages' (`leaderboards/hand_keypoints_synth.md`), all three mean 2D errors; "
+              "a sigma is the per-axis std of the Gaussian noise, whose mean 2D error is 1.25 sigma (so the "
+              "encoder's 1.73 px mean matches sigma 1.38). Shrinkage: "
               f"{len(pop)} train subjects, prior variance {pop_var:.2f} per dim. Run time "
               f"{time.perf_counter() - t0:.0f} s."]
     text = "\n".join(lines) + "\n"
