@@ -39,7 +39,7 @@ def main() -> None:
     ap.add_argument("--physics", action="store_true", help="train with L_diff + L_dyn + L_act (TrainConfig weights)")
     ap.add_argument("--features", default="data/synth/features",
                     help="feature cache (`dhoi-bench data features`) for visual grounding; 'none' = no grounding")
-    ap.add_argument("--hand-keypoints", action=argparse.BooleanOptionalAction, default=True,
+    ap.add_argument("--hand-keypoints", action=argparse.BooleanOptionalAction, default=False,
                     help="hand tokens carry the default encoder's cached 2D hand keypoints (needs --features)")
     args = ap.parse_args()
     features = None if args.features.lower() == "none" else Path(args.features)
